@@ -23,6 +23,7 @@ from morphostyle.motion.labels import CONTENTS, STYLES
 
 FEATURE_DIM = 263  # HumanML3D features per frame
 NUM_JOINTS = 22  # SMPL joint order
+INJECTIONS = ("mpsm", "concat", "adain")  # how the style code enters the content codes (injection.py)
 BETA_DIM = 6  # len(motion.body.BETA_NAMES): gender, age, muscle, weight, height, proportions
 
 
@@ -72,6 +73,7 @@ class RoutingConfig:
     hidden: int = 128  # hidden width of f_j (ours)
     joint_dim: int = 128  # s_j, the pooled per-joint embedding
     use_text: bool = True  # False: score joints against the full style motion's embedding (ablation)
+    enabled: bool = True  # False: no routing and no fusion, s = s_g (the paper's "w/o routing" ablation)
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,8 @@ class MPSMConfig:
     gate_channels: tuple[int, ...] = (256, 128)  # hidden channels of f_g: (width + style_dim) -> ... -> 1
     gate_kernel: int = 3  # kernel of every f_g convolution
     alpha_train: float = 1.0  # stylization strength used in training
+    injection: str = "mpsm"  # "mpsm" | "concat" (w/o MPSM) | "adain": ablations of the paper (injection.py)
+    use_gate: bool = True  # False: g = 1 everywhere (the "w/o temporal gate" ablation)
     alpha_default: float = 0.5  # stylization strength at inference when none is given
 
 
@@ -216,6 +220,8 @@ def validate(cfg: ModelConfig) -> None:
         raise ConfigError(f"window {cfg.window} is not divisible by the downsampling {cfg.downsample}")
     if not 0 < cfg.routing.k <= NUM_JOINTS:
         raise ConfigError(f"routing.k must be in 1..{NUM_JOINTS}, got {cfg.routing.k}")
+    if cfg.mpsm.injection not in INJECTIONS:
+        raise ConfigError(f"mpsm.injection must be one of {', '.join(INJECTIONS)}, got {cfg.mpsm.injection!r}")
     if cfg.routing.kin_dim != 12:
         raise ConfigError("routing.kin_dim is fixed at 12 (3 position + 6 rotation + 3 velocity channels)")
     for c in cfg.style_encoder.channels:

@@ -96,13 +96,16 @@ class MorphoStyle(nn.Module):
         ``routed`` = ``route(x_s, caption_emb)`` computed earlier (the routing is frozen and costs 22
         passes of M, most of a small-config training step).
         """
-        target = None if routed is not None else self.routing_target(x_s, caption_emb, has_caption)  # (B, E)
+        skip = routed is not None or not self.cfg.routing.enabled
+        target = None if skip else self.routing_target(x_s, caption_emb, has_caption)  # (B, E)
         return self.style.encode(x_s, target, self.alignment.encode_motion, drop, residual_scale, generator, routed)
 
     @torch.no_grad()
     def route(self, x_s: Tensor, caption_emb: Tensor | None = None,
               has_caption: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Routing only: scores (B, 22) and the K kept joints (B, K) for a reference and caption."""
+        if self.style.router is None:
+            raise ValueError("this model was trained without routing (routing.enabled = False)")
         scores = self.style.router.scores(x_s, self.routing_target(x_s, caption_emb, has_caption),
                                           self.alignment.encode_motion)
         return scores, self.style.router.select(scores)

@@ -16,7 +16,9 @@ is the training setting, values in (0, 1) soften and values above 1 exaggerate t
 a float or a per-sample (B,) tensor, so windows of streams with different strengths batch
 together. The Eq. 6 residual scale is the fusion's own ``residual_scale`` (lambda, ``fusion.py``).
 The gate's convolutions pad like the backbone's (``"same"`` or ``"causal"``), so a low-latency
-backbone gets a low-latency gate. W_down and W_up keep PyTorch's default initialisation.
+backbone gets a low-latency gate. W_down and W_up keep PyTorch's default initialisation. With
+``use_gate = False`` (the paper's "w/o temporal gate" ablation) f_g is not built and g = 1.
+The other ablations' injections (concatenation, AdaIN) are in ``injection.py``.
 """
 
 from __future__ import annotations
@@ -35,20 +37,22 @@ class MPSM(nn.Module):
         self.down = nn.Linear(style_dim, cfg.rank, bias=False)  # W_down
         self.up = nn.Linear(cfg.rank, width)  # W_up, b
         nn.init.zeros_(self.up.bias)
-        chans = [width + style_dim, *cfg.gate_channels, 1]  # 768, 256, 128, 1
+        chans = [width + style_dim, *cfg.gate_channels, 1] if cfg.use_gate else []  # 768, 256, 128, 1
         layers: list[nn.Module] = []
         for i, (a, b) in enumerate(zip(chans[:-1], chans[1:], strict=True)):
             layers.append(PadConv1d(a, b, cfg.gate_kernel, padding=padding, lookahead=lookahead))
             if i < len(chans) - 2:
                 layers.append(nn.SiLU())
-        self.gate_net = nn.Sequential(*layers)
+        self.gate_net = nn.Sequential(*layers)  # empty without the gate
 
     def offset(self, s: Tensor) -> Tensor:
         """r(s): (B, S) -> (B, W)."""
         return self.up(self.down(s))
 
     def gate(self, c: Tensor, s: Tensor) -> Tensor:
-        """g: (B, T', W), (B, S) -> (B, T', 1) in (0, 1)."""
+        """g: (B, T', W), (B, S) -> (B, T', 1) in (0, 1); all ones without the gate."""
+        if not self.cfg.use_gate:
+            return c.new_ones(c.shape[0], c.shape[1], 1)
         h = torch.cat([c, s[:, None, :].to(c.dtype).expand(-1, c.shape[1], -1)], dim=-1)  # (B, T', W + S)
         return torch.sigmoid(self.gate_net(h.transpose(1, 2))).transpose(1, 2)  # (B, T', 1)
 

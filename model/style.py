@@ -20,7 +20,7 @@ from torch import Tensor, nn
 
 from morphostyle.model.config import ModelConfig
 from morphostyle.model.fusion import StyleFusion
-from morphostyle.model.mpsm import MPSM
+from morphostyle.model.injection import build_injection
 from morphostyle.model.routing import JointRouter
 from morphostyle.model.style_encoder import NullStyle, StyleEncoder
 
@@ -57,9 +57,12 @@ class StyleBranch(nn.Module):
         se, rt = cfg.style_encoder, cfg.routing
         self.encoder = StyleEncoder(se, cfg.backbone.feature_dim)
         self.null = NullStyle(se.style_dim, se.dropout_p)
-        self.router = JointRouter(rt)
-        self.fusion = StyleFusion(cfg.fusion, se.style_dim, rt.joint_dim)
-        self.mpsm = MPSM(cfg.mpsm, cfg.backbone.width, se.style_dim, cfg.backbone.padding, cfg.backbone.lookahead)
+        # Without routing (ablation) neither the router nor the fusion exists: s = s_g.
+        self.router = JointRouter(rt) if rt.enabled else None
+        self.fusion = StyleFusion(cfg.fusion, se.style_dim, rt.joint_dim) if rt.enabled else None
+        # MPSM, or an ablation's injection (injection.py); the attribute keeps its name for every kind.
+        self.mpsm = build_injection(cfg.mpsm, cfg.backbone.width, se.style_dim, cfg.backbone.padding,
+                                    cfg.backbone.lookahead)
 
     def encode(self, x_s: Tensor, target: Tensor | None, motion_encoder: nn.Module, drop: Tensor | None = None,
                residual_scale: float | None = None, generator: torch.Generator | None = None,
@@ -72,13 +75,19 @@ class StyleBranch(nn.Module):
         """
         b = x_s.shape[0]
         s_g = self.encoder(x_s)  # (B, S)
-        if routed is None:
+        if not self.cfg.routing.enabled:  # "w/o routing" ablation: s = s_g, no joints
+            joints = torch.zeros(b, 0, dtype=torch.int64, device=x_s.device)  # (B, 0)
+            scores = s_g.new_zeros(b, 22)  # (B, 22)
+            s_j = s_g.new_zeros(b, self.cfg.routing.joint_dim)  # (B, J)
+            s = s_g
+        elif routed is None:
             scores = self.router.scores(x_s, target, motion_encoder)  # (B, 22)
             joints = self.router.select(scores)  # (B, K)
         else:
             scores, joints = routed
-        s_j = self.router.embed(x_s, joints)  # (B, J)
-        s = self.fusion(s_g, s_j, residual_scale)  # (B, S)
+        if self.cfg.routing.enabled:
+            s_j = self.router.embed(x_s, joints)  # (B, J)
+            s = self.fusion(s_g, s_j, residual_scale)  # (B, S)
         if drop is None:
             drop = self.null.drop_mask(b, x_s.device, generator) if self.training else torch.zeros(
                 b, dtype=torch.bool, device=x_s.device)
@@ -95,7 +104,7 @@ class StyleBranch(nn.Module):
 
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
         """{'base': ..., 'boosted': routing f_j + identity embeddings + fusion MLP (5x lr)}."""
-        boosted = list(self.router.parameters()) + list(self.fusion.parameters())
+        boosted = [p for m in (self.router, self.fusion) if m is not None for p in m.parameters()]
         ids = {id(p) for p in boosted}
         base = [p for p in self.parameters() if id(p) not in ids]
         return {"base": base, "boosted": boosted}
