@@ -6,6 +6,7 @@ tests), runs ``evaluate.run_evaluation`` on ``model/eval_set.json`` and ``effici
 and writes ``DIR/results.md``, ``DIR/results.json`` and ``DIR/img/eval_*.png``. ``--quick`` runs the
 smoke-test subset. ``--draw-set`` (re)draws the evaluation set from the cache's test split with
 ``--seed``. ``--references DIR --label-map FILE`` adds cross-dataset style references (any BVH rig).
+``--ablation NAME=FOLDER`` (repeatable) and ``--ablations DIR`` add ablation checkpoints as rows.
 """
 
 from __future__ import annotations
@@ -43,10 +44,17 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--references and --label-map go together")
     if args.references:
         cfg = replace(cfg, references=args.references, label_map=args.label_map)
-    if args.ablation:
-        pairs = [a.split("=", 1) for a in args.ablation]
-        if any(len(p) != 2 or not p[0] or not Path(p[1]).is_dir() for p in pairs):
-            raise ConfigError("--ablation takes NAME=FOLDER with an existing checkpoint folder")
+    pairs = [a.split("=", 1) for a in args.ablation or []]
+    if any(len(p) != 2 or not p[0] or not Path(p[1]).is_dir() for p in pairs):
+        raise ConfigError("--ablation takes NAME=FOLDER with an existing checkpoint folder")
+    if args.ablations:
+        root = Path(args.ablations)
+        found = sorted(d for d in root.iterdir() if (d / "style.safetensors").is_file()) if root.is_dir() else []
+        if not found:
+            raise ConfigError(f"--ablations {root}: no sub-folder with a style.safetensors",
+                              "train them with 'bash scripts/train_ablations.sh'")
+        pairs += [[d.name, str(d)] for d in found if d.name not in {p[0] for p in pairs}]
+    if pairs:
         cfg = replace(cfg, ablations=tuple((n, f) for n, f in pairs))
     from morphostyle.model.efficiency import efficiency
     from morphostyle.model.eval_report import write_report
@@ -93,7 +101,11 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lco-steps", type=int, help="training steps of each leave-content-out classifier B")
     p.add_argument("--ablation", action="append", metavar="NAME=FOLDER",
-                   help="add an ablation checkpoint folder (backbone, alignment, style, presets) as a row")
+                   help="add an ablation checkpoint folder as a row (style + presets; the backbone and "
+                        "alignment model come from --weights when the folder has none)")
+    p.add_argument("--ablations", metavar="DIR",
+                   help="add every sub-folder of DIR holding a style.safetensors as an ablation row, named "
+                        "after the sub-folder (e.g. model/weights/ablations)")
     p.add_argument("--references", help="folder of BVH style references (cross-dataset)")
     p.add_argument("--label-map", help="JSON/TOML: BVH file name -> style label")
     p.add_argument("--cache", help="clip cache (default .cache/clips)")

@@ -352,27 +352,38 @@ def markdown(results: dict, eff: dict | None, command: str, files: dict[str, str
                      f"{_f(r['sra_LR']['top1'], pct=True)} | {_f(r['content_acc'], pct=True)} | {_f(r['fid'])} | "
                      f"{_f(r['foot_skate'], 4)} |")
         L += [""]
-    all_abl = {"concatenation injection (w/o MPSM)": None, "AdaIN injection": None, "no temporal gate": None,
-               "no routing": None, "K = 22": "k22", "no contrastive loss": "no-contrastive",
-               "no shape loss": "no-shape-loss"}
+    all_abl = {"concatenation injection (w/o MPSM)": "concat", "AdaIN injection": "adain",
+               "no temporal gate": "no-gate", "no routing": "no-routing", "K = 22": "k22",
+               "no contrastive loss": "no-contrastive", "no shape loss": "no-shape-loss"}
     ran = [k for k, v in all_abl.items() if v in abl]
     missing = [k for k, v in all_abl.items() if v not in abl]
     if abl:
-        L += ["## Ablations run", "", "Each is a style-stage run in the `small` configuration with the shipped run's "
-              "data, seed, steps, schedule and loss overrides and one configuration change (the commands are in "
-              "docs/model.md), on the shipped backbone, alignment model and classifiers; its row is in the methods "
-              "table.", "",
-              "| ablation | row | gate contact / non-contact | mean offset ratio | s_g silhouette |",
-              "|---|---|---|---|---|"]
+        t = results["methods"]
+        L += ["## Ablations run", "", "Each is a style-stage run in the `small` configuration with one configuration "
+              "change (below: the checkpoint's configuration against the shipped one's; the commands are in "
+              "docs/model.md), on the shipped backbone, alignment model and classifiers; its full row is in the "
+              "methods table.", "",
+              "| ablation | configuration vs shipped | SRA B top-1 | content acc | FID | foot skate (m/s) | "
+              "BoneLen-MAE dec. (cm) | gate contact / non-contact | mean offset ratio | s_g silhouette |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+        main = t[results["main"]]
+        L.append(f"| shipped | - | {_f(main['sra_B']['top1'], pct=True)} | {_f(main['content_acc'], pct=True)} | "
+                 f"{_f(main['fid'])} | {_f(main['foot_skate'], 4)} | {_f(main.get('bone_mae_decoder'), 2)} | "
+                 f"{_f(results['gate']['contact'])} / {_f(results['gate']['non_contact'])} | "
+                 f"{_f(results.get('injection', {}).get(results['main']), 4)} | "
+                 f"{_f(results['tsne']['silhouette_cosine'])} |")
         for k, v in abl.items():
-            L.append(f"| {k} | {v['row']} | {_f(v['gate']['contact'])} / {_f(v['gate']['non_contact'])} | "
+            r = t[v["row"]]
+            change = "; ".join(f"`{c}`" for c in v.get("change", [])) or "none"
+            L.append(f"| {k} | {change} | {_f(r['sra_B']['top1'], pct=True)} | {_f(r['content_acc'], pct=True)} | "
+                     f"{_f(r['fid'])} | {_f(r['foot_skate'], 4)} | {_f(r.get('bone_mae_decoder'), 2)} | "
+                     f"{_f(v['gate']['contact'])} / {_f(v['gate']['non_contact'])} | "
                      f"{_f(v['offset_ratio'], 4)} | {_f(v['silhouette_cosine'])} |")
         L += [""]
     L += ["## Rows not run", "",
-          f"Ablations run: {', '.join(ran) or 'none'}. Not run: {', '.join(missing)}. Concatenation, AdaIN, no-gate "
-          "and no-routing variants need model code the generator does not have (a switch in MPSM / the style "
-          "branch); the others are configuration changes but each costs a style-stage training run (about 15-30 min "
-          "on this CPU). Sweeps over rank, K and dropout: not run. GPU latency: no GPU was available.", ""]
+          f"Ablations run: {', '.join(ran) or 'none'}. Not run: {', '.join(missing) or 'none'}. Each ablation costs a "
+          "style-stage training run (about 11-14 min on this CPU). Sweeps over rank, K and dropout: not run. "
+          "GPU latency: no GPU was available.", ""]
     return "\n".join(L)
 
 

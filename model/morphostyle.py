@@ -34,7 +34,7 @@ from torch import Tensor, nn
 from morphostyle.model import losses as L
 from morphostyle.model.alignment import AlignmentModel
 from morphostyle.model.backbone import Backbone
-from morphostyle.model.config import ModelConfig
+from morphostyle.model.config import ModelConfig, OptimConfig
 from morphostyle.model.optim import build_optimizer, clip_gradients, set_lr
 from morphostyle.model.seeding import seeded
 from morphostyle.model.style import StyleBranch, StyleCode
@@ -180,12 +180,13 @@ class StyleTrainer:
     """Optimises the style branch of ``model`` with every loss term of the paper."""
 
     def __init__(self, model: MorphoStyle, style_classifier: nn.Module, content_classifier: nn.Module,
-                 total_steps: int, steps_per_epoch: int = 1) -> None:
+                 total_steps: int, steps_per_epoch: int = 1, optim: OptimConfig | None = None) -> None:
         self.model = model
         self.cfg = model.cfg
         self.style_classifier = freeze(style_classifier)
         self.content_classifier = freeze(content_classifier)
-        self.optim_cfg = self.cfg.style_optim
+        # the run's optimiser settings: the config's style_optim unless the trainer's --lr/--warmup/--batch override it
+        self.optim_cfg = optim or self.cfg.style_optim
         self.optimizer = build_optimizer(model.style.param_groups(), self.optim_cfg)
         self.total_steps = total_steps
         self.steps_per_epoch = max(1, steps_per_epoch)

@@ -11,7 +11,10 @@ prints and writes (``<out>/report.json``) each part:
 * ``sra``: for each labelled test clip (first <= 196 rows, on its first sampled pool body) and each
   requested style y != its own, the rate at which style classifier B (never used in training) assigns
   y to the output at alpha in {0, 0.5, 1}, and the content classifier's accuracy on those outputs;
-  alpha = 0 is the un-stylised reconstruction, so its rate is the baseline;
+  alpha = 0 is the un-stylised reconstruction, so its rate is the baseline; also the decoder's
+  bone-length MAE against the target body (cm, before the Stylizer makes bones exact). With
+  ``--split val --weights FOLDER`` it compares style-branch runs without touching the test split (a
+  FOLDER holding only a run's ``style`` and ``presets`` takes the rest from the shipped weights);
 * ``bvh``: ``morphostyle stylize`` of a real Bandai test walk with every style preset onto the
   ``child`` and ``tall`` bodies; each BVH is read back with the motion core and checked for the
   target bone lengths (max error, mm) and feet on the floor (lowest foot height over the clip, and
@@ -61,12 +64,19 @@ def report_aux(weights: Path, data: WindowData) -> dict:
     return out
 
 
+def own_or_shipped(weights: Path, name: str) -> Path:
+    """``weights/name``, or the shipped one when a style-branch folder has none."""
+    return weights / name if (weights / name).is_file() else WEIGHTS_DIR / name
+
+
 @torch.no_grad()
 def report_sra(weights: Path, data: WindowData, alphas: tuple[float, ...] = (0.0, 0.5, 1.0),
                batch: int = 64) -> dict:
+    from morphostyle.model import losses as L
+
     st = Stylizer.load(weights)
-    clf_b, _ = load_module(weights / "style_classifier_b.safetensors", "style_classifier_b")
-    content_clf, _ = load_module(weights / "content_classifier.safetensors", "content_classifier")
+    clf_b, _ = load_module(own_or_shipped(weights, "style_classifier_b.safetensors"), "style_classifier_b")
+    content_clf, _ = load_module(own_or_shipped(weights, "content_classifier.safetensors"), "content_classifier")
     items = []  # (clip index, requested style label index)
     for i in range(len(data.clips)):
         if data.style[i] < 0:
@@ -77,6 +87,7 @@ def report_sra(weights: Path, data: WindowData, alphas: tuple[float, ...] = (0.0
     out: dict[str, dict] = {}
     for alpha in alphas:
         hits = content_hits = own_style = 0
+        bone: list[float] = []
         plain_cache: dict[int, np.ndarray] = {}
         for a in range(0, len(items), batch):
             chunk = items[a:a + batch]
@@ -99,9 +110,13 @@ def report_sra(weights: Path, data: WindowData, alphas: tuple[float, ...] = (0.0
                 hits += pb == y
                 own_style += pb == data.style[i]
                 content_hits += int(content_clf(x).argmax(1)) == data.content[i]
+                lengths = L.feature_bone_lengths(torch.from_numpy(np.asarray(o, np.float32))[None])[0]  # (T, 21)
+                target = torch.from_numpy(np.asarray(data.clips[i].bones[1][1:], np.float32))  # (21,)
+                bone.append(float((lengths - target).abs().mean()) * 100)
         n = len(items)
         out[f"alpha={alpha:g}"] = {"sra_requested": hits / n, "rate_own_style": own_style / n,
-                                   "content_accuracy": content_hits / n, "pairs": n}
+                                   "content_accuracy": content_hits / n, "pairs": n,
+                                   "bone_mae_decoder_cm": float(np.mean(bone))}
     out["clips"] = len({i for i, _ in items})
     out["body"] = "each clip's first sampled pool body"
     return out
@@ -158,13 +173,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
     ap.add_argument("--out", default=str(REPO / "runs" / "report"))
     ap.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
+    ap.add_argument("--split", default="test", choices=("train", "val", "test"),
+                    help="split of the backbone/aux/sra parts (val: to compare runs, keeping test for the report)")
+    ap.add_argument("--alphas", nargs="+", type=float, default=[0.0, 0.5, 1.0], help="sra: alphas")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     weights, out = Path(args.weights), Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cache, pool = ClipCache(args.cache), PairPool(args.pairs)
-    data = test_data(cache, pool) if set(args.parts) & {"backbone", "aux", "sra"} else None
+    data = test_data(cache, pool, args.split) if set(args.parts) & {"backbone", "aux", "sra"} else None
     path = out / "report.json"
     result = json.loads(path.read_text()) if path.exists() else {}
     for part in args.parts:
@@ -174,10 +192,11 @@ def main(argv: list[str] | None = None) -> int:
         elif part == "aux":
             r = report_aux(weights, data)
         elif part == "sra":
-            r = report_sra(weights, data)
+            r = report_sra(weights, data, tuple(args.alphas))
         else:
             r = report_bvh(weights, cache, out / "bvh", Path(args.data))
         r["seconds"] = round(time.perf_counter() - t0, 1)
+        r["split"] = args.split
         result[part] = r
         print(json.dumps({part: {k: v for k, v in r.items() if k != "rows"}}, indent=1, default=float))
         path.write_text(json.dumps(result, indent=1, default=float))

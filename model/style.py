@@ -8,7 +8,10 @@ and s_j, s = s_g + lambda * MLP([s_g; s_j]), and, with style dropout, the null t
 s for the dropped samples. The code depends on the reference, the caption, lambda and the weights,
 not on alpha or the content, so the runtime computes it once per reference and caches it.
 ``inject`` applies MPSM to content codes. ``param_groups`` splits the parameters into the base
-group and the routing/fusion MLPs that train at 5x the learning rate.
+group and the routing/fusion MLPs that train at 5x the learning rate. The paper's ablations are
+configuration switches of the same branch: ``mpsm.injection`` ("concat", "adain": ``injection.py``),
+``mpsm.use_gate = False`` (g = 1), ``routing.enabled = False`` (no router, no fusion: s = s_g) and
+``routing.k = 22`` (all joints); a checkpoint stores its configuration, so it loads as what it is.
 """
 
 from __future__ import annotations

@@ -145,26 +145,40 @@ class Stylizer:
                    f"untrained-{cfg.name}-seed{seed}", config)
 
     @classmethod
-    def load(cls, weights: Path | str = WEIGHTS_DIR, config: StylizerConfig = StylizerConfig()) -> Stylizer:
-        """The shipped checkpoints in ``weights`` (backbone, alignment, style, presets)."""
+    def load(cls, weights: Path | str = WEIGHTS_DIR, config: StylizerConfig = StylizerConfig(),
+             base: Path | str = WEIGHTS_DIR) -> Stylizer:
+        """The checkpoints in ``weights``: style branch and presets, with the backbone and alignment model.
+
+        A style-branch folder (only ``style.safetensors`` and ``presets.safetensors``, as the ablations
+        in ``model/weights/ablations/`` are) takes the frozen backbone and alignment model from ``base``
+        (the shipped weights); the style checkpoint's configuration must match that backbone's.
+        """
         from safetensors.numpy import load_file
 
         from morphostyle.model.checkpoint import load_module, read_checkpoint
 
-        weights = Path(weights)
-        needed = ["backbone.safetensors", "alignment.safetensors", "style.safetensors", "presets.safetensors"]
-        missing = [n for n in needed if not (weights / n).is_file()]
+        weights, base = Path(weights), Path(base)
+        own = ["style.safetensors", "presets.safetensors"]
+        missing = [n for n in own if not (weights / n).is_file()]
+        frozen = {n: (weights / n if (weights / n).is_file() else base / n)
+                  for n in ("backbone.safetensors", "alignment.safetensors")}
+        missing += [f"{n} (here or in {base})" for n, f in frozen.items() if not f.is_file()]
         if missing:
             raise DataError(f"no trained checkpoints in {weights}: missing {', '.join(missing)}",
                             "train them with 'morphostyle train backbone|aux|style' or pass --untrained")
-        backbone, bck = load_module(weights / "backbone.safetensors", "backbone")
-        alignment, _ = load_module(weights / "alignment.safetensors", "alignment", bck.config)
+        backbone, bck = load_module(frozen["backbone.safetensors"], "backbone")
+        alignment, _ = load_module(frozen["alignment.safetensors"], "alignment", bck.config)
         style_ck = read_checkpoint(weights / "style.safetensors")
+        if style_ck.config.backbone != bck.config.backbone:
+            raise DataError(f"{weights / 'style.safetensors'} was trained on another backbone configuration than "
+                            f"{frozen['backbone.safetensors']}",
+                            "put the backbone it was trained with beside it, or pass that folder as base")
         model = MorphoStyle(style_ck.config, backbone=backbone, alignment=alignment)
         model.style.load_state_dict(style_ck.state, strict=True)
         arrays = load_file(str(weights / "presets.safetensors"))
         mean, std = arrays.pop("__mean__"), arrays.pop("__std__")
-        ident = hashlib.sha256(b"".join((weights / n).read_bytes()[:4096] for n in needed)).hexdigest()[:12]
+        files = [frozen["backbone.safetensors"], frozen["alignment.safetensors"]] + [weights / n for n in own]
+        ident = hashlib.sha256(b"".join(f.read_bytes()[:4096] for f in files)).hexdigest()[:12]
         return cls(model, mean, std, arrays, f"{style_ck.config.name}-{ident}", config)
 
     # ------------------------------------------------------------------------------ bodies

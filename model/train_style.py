@@ -41,7 +41,16 @@ from morphostyle.model.data import (
     take_number,
 )
 from morphostyle.model.morphostyle import MorphoStyle, StyleBatch, StyleTrainer
-from morphostyle.model.train import REPO, Run, TrainSettings, open_data, resolve_device, seed_step, split_clips
+from morphostyle.model.train import (
+    REPO,
+    Run,
+    TrainSettings,
+    open_data,
+    resolve_device,
+    seed_step,
+    split_clips,
+    stage_optim,
+)
 from morphostyle.motion.labels import STYLES
 
 DEFAULT_STEPS = {"small": 1500, "paper": 30_000}
@@ -241,10 +250,11 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
     weights = Path(s.weights) if s.weights else WEIGHTS
     model, clf_a, content = load_frozen(weights, cfg, device)
     steps = s.steps or DEFAULT_STEPS.get(cfg.name, 1500)
-    batch = s.batch or cfg.style_optim.batch_size
+    ocfg = stage_optim(cfg.style_optim, s, steps)  # --lr, --warmup and --batch override the config's
+    batch = ocfg.batch_size
     pairs = {sp: StylePairs(d) for sp, d in data.items()}
     steps_per_epoch = max(1, int(np.ceil(len(pairs["train"].bandai) / max(1, batch - batch // 2))))
-    trainer = StyleTrainer(model, clf_a, content, steps, steps_per_epoch)
+    trainer = StyleTrainer(model, clf_a, content, steps, steps_per_epoch, optim=ocfg)
     run = Run(s, cfg, fp)
     start = 0
     state = run.load_state({"style": model.style}, {"style": trainer.optimizer}) if resume else None
@@ -253,6 +263,7 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
         run.log_path.unlink(missing_ok=True)
     trainer.step_count = start
     run.log({"step": start, "event": "start", "steps": steps, "batch": batch, "steps_per_epoch": steps_per_epoch,
+             "optim": {"lr": ocfg.lr, "warmup": ocfg.warmup_steps, "batch": ocfg.batch_size},
              "device": str(device), "weights": str(weights)})
     bar = tqdm(total=steps, initial=start, desc="style", unit="step", disable=not s.progress)
     val: dict[str, float] = {}
@@ -277,7 +288,8 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
     bar.close()
     if not val:
         val = validate(trainer, pairs["val"], cap_emb, device, batch, s.window)
-    run.save_final("style", model.style, {"val": val}, {"steps": steps, "batch": batch, "window": s.window})
+    run.save_final("style", model.style, {"val": val}, {"steps": steps, "batch": batch, "window": s.window,
+                                                             "optim": {"lr": ocfg.lr, "warmup": ocfg.warmup_steps}})
     presets = compute_presets(model, data["train"], cap_emb, device)
     meta = {"format": "morphostyle-presets/1", "config_name": cfg.name, "data_fingerprint": fp,
             "styles": json.dumps(sorted(presets)), "method": "mean fused code of the label's train references"}

@@ -107,11 +107,14 @@ def tiny_report(cache, built, tmp_path_factory):
     write_bvh(tmp / "refs" / "old.bvh", BVH.from_skeleton(rest, inverse_kinematics(pos, rest), pos[:, 0]))
     (tmp / "labels.json").write_text(json.dumps({"old.bvh": "elderly"}))
     st = Stylizer.untrained(config=StylizerConfig(device="cpu"))
-    # An "ablation" checkpoint folder: another seed's untrained generator, saved as a shipped folder would be.
+    # An "ablation" checkpoint folder: another seed's untrained generator with the concatenation injection,
+    # saved as a shipped folder would be.
     from morphostyle.model.checkpoint import save_checkpoint
+    from morphostyle.model.config import SMALL
     from morphostyle.model.train_style import save_presets
 
-    other = Stylizer.untrained(seed=1, config=StylizerConfig(device="cpu"))
+    concat = replace(SMALL, mpsm=replace(SMALL.mpsm, injection="concat"))
+    other = Stylizer.untrained(seed=1, config=StylizerConfig(device="cpu"), model_config=concat)
     abl = tmp / "ablation"
     for kind, mod in (("backbone", other.model.backbone), ("alignment", other.model.alignment),
                       ("style", other.model.style)):
@@ -145,6 +148,8 @@ def test_report_files_and_shared_inputs(tiny_report):
     # Every method saw the same 8 triplets (the real x* row only where the grid has one).
     assert {t[k]["n"] for k in t if not k.startswith("real")} == {8}
     assert "ablation: seed-1 (alpha=0.5)" in t and "## Ablations run" in md
+    # the ablation table states its configuration change against the shipped one
+    assert "`mpsm.injection: 'mpsm' != 'concat'`" in md
     assert f"{t['style copy']['fid']:.3f}" in md
     assert len(data["bars"]) == 5 and all(isinstance(b["passed"], bool) for b in data["bars"])
     # Efficiency: measured FLOPs (a chunk's stylisation costs more than its plain reconstruction) and latency.
@@ -172,11 +177,16 @@ def test_report_numbers_are_measured(tiny_report):
     assert cd["references"] == 1 and cd["morphostyle"]["foot_skate"] >= 0.0
 
 
-def test_cli_registered_and_refuses_half_options(capsys):
+def test_cli_registered_and_refuses_half_options(capsys, tmp_path):
     from morphostyle.cli import main
 
     assert main(["eval", "--report", "/nonexistent/x", "--references", "somewhere"]) == 1
     assert "--label-map" in capsys.readouterr().err
+    assert main(["eval", "--report", str(tmp_path / "r"), "--ablation", "x"]) == 1
+    assert "NAME=FOLDER" in capsys.readouterr().err
+    (tmp_path / "empty" / "sub").mkdir(parents=True)
+    assert main(["eval", "--report", str(tmp_path / "r"), "--ablations", str(tmp_path / "empty")]) == 1
+    assert "no sub-folder with a style.safetensors" in capsys.readouterr().err
 
 
 def test_leave_content_out_judge_training_is_seeded(cache, built):
@@ -192,3 +202,20 @@ def test_leave_content_out_judge_training_is_seeded(cache, built):
     a, b, c = (r.state_dict() for r in runs)
     assert all(torch.equal(a[k], b[k]) for k in a)  # same seed: bit-identical weights
     assert not all(torch.equal(a[k], c[k]) for k in a)  # another seed: different ones
+
+
+def test_report_sra_counts_one_hit_per_clip_at_alpha_zero(cache, built):
+    """``model.report``'s SRA part on the shipped weights: at alpha 0 every requested style gets the same
+    reconstruction, so B can name at most one requested style per clip; the decoder bone error is measured."""
+    from morphostyle.model.data import PairPool, WindowData, load_clips
+    from morphostyle.model.report import report_sra
+
+    torch.set_num_threads(1)
+    clips = [c for c in cache.split("test") if c.get("style")][:4]
+    data = WindowData(load_clips(cache, PairPool(built / "pairs"), clips), *cache.stats())
+    r = report_sra(REPO / "model" / "weights", data, alphas=(0.0, 1.0))
+    zero, one = r["alpha=0"], r["alpha=1"]
+    assert zero["pairs"] == one["pairs"] == 4 * 15 and r["clips"] == 4
+    assert round(zero["sra_requested"] * zero["pairs"]) <= 4
+    assert 0.0 < zero["bone_mae_decoder_cm"] < 5.0 and 0.0 < one["bone_mae_decoder_cm"] < 5.0
+    assert 0.0 <= one["content_accuracy"] <= 1.0

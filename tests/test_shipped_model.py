@@ -92,3 +92,53 @@ def test_cli_input_and_output_errors(tmp_path, capsys, walk_source):
         rc = main(argv)
         err = capsys.readouterr().err
         assert rc == 1 and message in err and "Traceback" not in err, (argv, err)
+
+
+def test_a_style_branch_folder_loads_on_the_shipped_backbone(stylizer, tmp_path, walk_source):
+    import shutil
+
+    from morphostyle.errors import DataError
+    from morphostyle.model.checkpoint import save_checkpoint
+    from morphostyle.motion.convert import load_canonical
+
+    for name in ("style.safetensors", "presets.safetensors"):
+        shutil.copy(WEIGHTS_DIR / name, tmp_path / name)
+    own = Stylizer.load(tmp_path)
+    assert own.checkpoint_id == stylizer.checkpoint_id  # the same four files
+    walk = load_canonical(walk_source).positions[:60]
+    a, b = own.stylize(walk, "proud", "tall", 0.7), stylizer.stylize(walk, "proud", "tall", 0.7)
+    assert np.array_equal(a.joints, b.joints)
+    # A style branch trained on another backbone configuration does not load on this one.
+    other = Stylizer.untrained("paper")
+    save_checkpoint(tmp_path / "style.safetensors", other.model.style, other.model.cfg, "style")
+    with pytest.raises(DataError, match="another backbone configuration"):
+        Stylizer.load(tmp_path)
+    (tmp_path / "presets.safetensors").unlink()
+    with pytest.raises(DataError, match="missing presets.safetensors"):
+        Stylizer.load(tmp_path)
+
+
+# The committed ablation checkpoints (scripts/train_ablations.sh) and the one change each makes.
+ABLATIONS = {
+    "concat": ["mpsm.injection: 'mpsm' != 'concat'"],
+    "adain": ["mpsm.injection: 'mpsm' != 'adain'"],
+    "no-gate": ["mpsm.use_gate: True != False"],
+    "no-routing": ["routing.enabled: True != False"],
+    "k22": ["routing.k: 8 != 22"],
+    "no-contrastive": ["loss.w_supcon: 0.5 != 0.0"],
+    "no-shape-loss": ["loss.w_bone: 0.05 != 0.0", "loss.w_dir: 0.5 != 0.0", "loss.w_mag: 0.25 != 0.0"],
+}
+
+
+def test_ablation_checkpoints_differ_from_the_shipped_one_by_their_change_only(stylizer):
+    from morphostyle.model.checkpoint import read_checkpoint
+    from morphostyle.model.config import diff
+
+    root = WEIGHTS_DIR / "ablations"
+    assert sorted(p.name for p in root.iterdir() if p.is_dir()) == sorted(ABLATIONS)
+    shipped = stylizer.model.cfg
+    for name, expected in ABLATIONS.items():
+        ck = read_checkpoint(root / name / "style.safetensors")
+        assert [d for d in diff(shipped, ck.config) if not d.startswith("name:")] == expected, name
+        assert ck.extra.get("steps") == read_checkpoint(WEIGHTS_DIR / "style.safetensors").extra.get("steps"), name
+        assert Stylizer.load(root / name).presets.keys() == stylizer.presets.keys(), name

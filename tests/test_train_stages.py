@@ -213,6 +213,9 @@ def test_style_stage_trains_resumes_and_writes_presets(tiny_data, weights_dir):
     train_style(s, model_config=TINY)
     ls = losses(s.run_dir, "total")
     assert len(ls) == 12 and np.mean(ls[-4:]) < np.mean(ls[:4])
+    # --lr reaches the optimiser (it once was ignored by this stage): the logged rates peak at it
+    lrs = losses(s.run_dir, "lr")
+    assert TINY.style_optim.lr != 2e-3 and max(lrs) == pytest.approx(2e-3, rel=0.05)
     presets = load_file(str(s.run_dir / "presets.safetensors"))
     assert presets["__mean__"].shape == (263,) and presets["active"].shape == (16,)
     cut = replace(s, out=str(tiny_data / "style_cut"), stop_after=5)
