@@ -23,7 +23,7 @@ declare -A CHANGE=(
     [no-shape-loss]="--set loss.w_bone=0.0 --set loss.w_dir=0.0 --set loss.w_mag=0.0"
 )
 # The shipped run's overrides (the no-contrastive change replaces its w_supcon).
-SHIPPED="--set loss.w_style=1.0 --set loss.style_ramp_epochs=0 --set loss.w_supcon=0.5 --set loss.w_content=0.5"
+SHIPPED="--lr 3e-4 --set loss.w_style=1.0 --set loss.style_ramp_epochs=0 --set loss.w_supcon=0.5 --set loss.w_content=1.0"
 
 one() {
     local name=$1 run=runs/ablation-$1 dest=model/weights/ablations/$1 resume=""
@@ -31,7 +31,7 @@ one() {
     mkdir -p runs "$dest"
     [ -d "$run/last" ] && resume="--resume"
     # shellcheck disable=SC2086
-    morphostyle train style --config small --out "$run" --steps 1200 --lr 1e-3 --val-every 400 \
+    morphostyle train style --config small --out "$run" --steps 1200 --val-every 400 \
         --save-every 100 --threads 1 --no-progress $resume $SHIPPED ${CHANGE[$name]} > "runs/ablation-$name.log" 2>&1
     cp "$run/style.safetensors" "$run/presets.safetensors" "$dest/"
     echo "ablation $name: done -> $dest"
