@@ -40,6 +40,8 @@ def _run(args: argparse.Namespace) -> int:
         cfg = quick_config(cfg)
     if args.lco_steps is not None:
         cfg = replace(cfg, lco_steps=args.lco_steps)
+    if args.judge_cache is not None:
+        cfg = replace(cfg, judge_cache=args.judge_cache)
     if bool(args.references) != bool(args.label_map):
         raise ConfigError("--references and --label-map go together")
     if args.references:
@@ -100,6 +102,9 @@ def register(sub) -> None:
     p.add_argument("--triplets", type=int, default=300, help="--draw-set: number of triplets (default 300)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lco-steps", type=int, help="training steps of each leave-content-out classifier B")
+    p.add_argument("--judge-cache", metavar="DIR",
+                   help="where the trained leave-content-out judges are kept (default .cache/eval-judges; '' = "
+                        "retrain every time); they retrain identically from their seed")
     p.add_argument("--ablation", action="append", metavar="NAME=FOLDER",
                    help="add an ablation checkpoint folder as a row (style + presets; the backbone and "
                         "alignment model come from --weights when the folder has none)")

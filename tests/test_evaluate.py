@@ -151,7 +151,7 @@ def test_report_files_and_shared_inputs(tiny_report):
     # the ablation table states its configuration change against the shipped one
     assert "`mpsm.injection: 'mpsm' != 'concat'`" in md
     assert f"{t['style copy']['fid']:.3f}" in md
-    assert len(data["bars"]) == 5 and all(isinstance(b["passed"], bool) for b in data["bars"])
+    assert len(data["bars"]) == 6 and all(isinstance(b["passed"], bool) for b in data["bars"])
     # Efficiency: measured FLOPs (a chunk's stylisation costs more than its plain reconstruction) and latency.
     eff = data["efficiency"]
     assert eff["flops"]["stylize_per_chunk"] > eff["flops"]["reconstruct_per_chunk"] > 0
