@@ -191,9 +191,14 @@ def markdown(results: dict, eff: dict | None, command: str, files: dict[str, str
     t = results["methods"]
     main = results["main"]
     L: list[str] = ["# MorphoStyle evaluation results", ""]
-    L += [f"Regenerate with `{command}`. Every number except the timing rows is deterministic (seeded; the "
-          "leave-content-out judges are cached in `.cache/eval-judges` and retrained identically from their seed "
-          "when that folder is deleted); timings vary with the load of the shared machine.", ""]
+    L += [f"Regenerate with `{command}`. On the same machine every number except the timing rows is "
+          "deterministic (seeded; the leave-content-out judges are cached in `.cache/eval-judges` and retrained "
+          "identically from their seed when that folder is deleted; checked by running the command twice, once "
+          "with `--judge-cache` elsewhere, and comparing the two `results.json`: only timings differ). On another "
+          "CPU the judges trained during the evaluation (B-LCO and the LR-stats judges) can come out slightly "
+          "different (floating-point kernels differ): between an AMD EPYC and an Intel Xeon run of the rows whose "
+          "model did not change, up to 1.4 points on those judges' columns, FID and diversity equal to the printed "
+          "digits, every other number identical. Timings vary with the load of the shared machine.", ""]
     if eff:
         m = eff["machine"]
         L += [f"Machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']} ({m['threads']} thread(s)), "
