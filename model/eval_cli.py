@@ -49,8 +49,7 @@ def _run(args: argparse.Namespace) -> int:
     pairs = [a.split("=", 1) for a in args.ablation or []]
     if any(len(p) != 2 or not p[0] or not Path(p[1]).is_dir() for p in pairs):
         raise ConfigError("--ablation takes NAME=FOLDER with an existing checkpoint folder")
-    if args.ablations:
-        root = Path(args.ablations)
+    for root in map(Path, args.ablations or []):
         found = sorted(d for d in root.iterdir() if (d / "style.safetensors").is_file()) if root.is_dir() else []
         if not found:
             raise ConfigError(f"--ablations {root}: no sub-folder with a style.safetensors",
@@ -108,9 +107,9 @@ def register(sub) -> None:
     p.add_argument("--ablation", action="append", metavar="NAME=FOLDER",
                    help="add an ablation checkpoint folder as a row (style + presets; the backbone and "
                         "alignment model come from --weights when the folder has none)")
-    p.add_argument("--ablations", metavar="DIR",
+    p.add_argument("--ablations", metavar="DIR", action="append",
                    help="add every sub-folder of DIR holding a style.safetensors as an ablation row, named "
-                        "after the sub-folder (e.g. model/weights/ablations)")
+                        "after the sub-folder (repeatable; e.g. model/weights/ablations, model/weights/sweeps)")
     p.add_argument("--references", help="folder of BVH style references (cross-dataset)")
     p.add_argument("--label-map", help="JSON/TOML: BVH file name -> style label")
     p.add_argument("--cache", help="clip cache (default .cache/clips)")

@@ -390,9 +390,11 @@ def markdown(results: dict, eff: dict | None, command: str, files: dict[str, str
                      f"{_f(v['gate']['contact'])} / {_f(v['gate']['non_contact'])} | "
                      f"{_f(v['offset_ratio'], 4)} | {_f(v['silhouette_cosine'])} |")
         L += [""]
+    sweeps = [k for k in abl if k not in all_abl.values()]
     L += ["## Rows not run", "",
-          f"Ablations run: {', '.join(ran) or 'none'}. Not run: {', '.join(missing) or 'none'}. Each ablation costs a "
-          "style-stage training run (about 11-14 min on this CPU). Sweeps over rank, K and dropout: not run. "
+          f"Ablations run: {', '.join(ran) or 'none'}. Not run: {', '.join(missing) or 'none'}. Further "
+          f"configuration rows (sweeps) run: {', '.join(sweeps) or 'none'}; other values of rank, K and style "
+          "dropout: not run. Each row costs a style-stage training run (about 8-12 min on this CPU). "
           "GPU latency: no GPU was available.", ""]
     return "\n".join(L)
 

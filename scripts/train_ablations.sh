@@ -7,8 +7,9 @@
 #
 #   bash scripts/train_ablations.sh [NAME ...]     # default: all seven; two lanes share the cores
 #
-# Names: concat adain no-gate no-routing k22 no-contrastive no-shape-loss. Each run takes 11-14 min at
-# 1 thread on this project's 2-core machine (two at a time).
+# Names: concat adain no-gate no-routing k22 no-contrastive no-shape-loss; and the sweeps rank-4 rank-64
+# k4 dropout-0.3 (copied to model/weights/sweeps/NAME instead). Each run takes 8-12 min at 1 thread on
+# this project's 2-core machine (two at a time).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_WAIT_POLICY=PASSIVE HF_HUB_OFFLINE=1
@@ -21,12 +22,18 @@ declare -A CHANGE=(
     [k22]="--set routing.k=22"
     [no-contrastive]="--set loss.w_supcon=0.0"
     [no-shape-loss]="--set loss.w_bone=0.0 --set loss.w_dir=0.0 --set loss.w_mag=0.0"
+    # sweeps (issue 5: rank, K, style dropout), copied to model/weights/sweeps/NAME
+    [rank-4]="--set mpsm.rank=4"
+    [rank-64]="--set mpsm.rank=64"
+    [k4]="--set routing.k=4"
+    [dropout-0.3]="--set style_encoder.dropout_p=0.3"
 )
 # The shipped run's overrides (the no-contrastive change replaces its w_supcon).
 SHIPPED="--lr 3e-4 --set loss.w_style=1.0 --set loss.style_ramp_epochs=0 --set loss.w_supcon=0.5 --set loss.w_content=1.0"
 
 one() {
     local name=$1 run=runs/ablation-$1 dest=model/weights/ablations/$1 resume=""
+    case $name in rank-*|k4|dropout-*) dest=model/weights/sweeps/$name ;; esac
     [ -n "${CHANGE[$name]:-}" ] || { echo "unknown ablation '$name' (one of: ${!CHANGE[*]})" >&2; return 2; }
     mkdir -p runs "$dest"
     [ -d "$run/last" ] && resume="--resume"
