@@ -130,14 +130,24 @@ ABLATIONS = {
 }
 
 
-def test_ablation_checkpoints_differ_from_the_shipped_one_by_their_change_only(stylizer):
+# The committed sweep checkpoints (same script, model/weights/sweeps).
+SWEEPS = {
+    "rank-4": ["mpsm.rank: 16 != 4"],
+    "rank-64": ["mpsm.rank: 16 != 64"],
+    "k4": ["routing.k: 8 != 4"],
+    "dropout-0.3": ["style_encoder.dropout_p: 0.15 != 0.3"],
+}
+
+
+@pytest.mark.parametrize("folder,changes", [("ablations", ABLATIONS), ("sweeps", SWEEPS)])
+def test_ablation_checkpoints_differ_from_the_shipped_one_by_their_change_only(stylizer, folder, changes):
     from morphostyle.model.checkpoint import read_checkpoint
     from morphostyle.model.config import diff
 
-    root = WEIGHTS_DIR / "ablations"
-    assert sorted(p.name for p in root.iterdir() if p.is_dir()) == sorted(ABLATIONS)
+    root = WEIGHTS_DIR / folder
+    assert sorted(p.name for p in root.iterdir() if p.is_dir()) == sorted(changes)
     shipped = stylizer.model.cfg
-    for name, expected in ABLATIONS.items():
+    for name, expected in changes.items():
         ck = read_checkpoint(root / name / "style.safetensors")
         assert [d for d in diff(shipped, ck.config) if not d.startswith("name:")] == expected, name
         assert ck.extra.get("steps") == read_checkpoint(WEIGHTS_DIR / "style.safetensors").extra.get("steps"), name
