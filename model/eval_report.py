@@ -368,7 +368,6 @@ def markdown(results: dict, eff: dict | None, command: str, files: dict[str, str
     ran = [k for k, v in all_abl.items() if v in abl]
     missing = [k for k, v in all_abl.items() if v not in abl]
     if abl:
-        t = results["methods"]
         L += ["## Ablations run", "", "Each is a style-stage run in the `small` configuration with one configuration "
               "change (below: the checkpoint's configuration against the shipped one's; the commands are in "
               "docs/model.md), on the shipped backbone, alignment model and classifiers; its full row is in the "
@@ -376,11 +375,10 @@ def markdown(results: dict, eff: dict | None, command: str, files: dict[str, str
               "| ablation | configuration vs shipped | SRA B top-1 | content acc | FID | foot skate (m/s) | "
               "BoneLen-MAE dec. (cm) | gate contact / non-contact | mean offset ratio | s_g silhouette |",
               "|---|---|---|---|---|---|---|---|---|---|"]
-        main = t[results["main"]]
-        L.append(f"| shipped | - | {_f(main['sra_B']['top1'], pct=True)} | {_f(main['content_acc'], pct=True)} | "
-                 f"{_f(main['fid'])} | {_f(main['foot_skate'], 4)} | {_f(main.get('bone_mae_decoder'), 2)} | "
+        L.append(f"| shipped | - | {_f(ms['sra_B']['top1'], pct=True)} | {_f(ms['content_acc'], pct=True)} | "
+                 f"{_f(ms['fid'])} | {_f(ms['foot_skate'], 4)} | {_f(ms.get('bone_mae_decoder'), 2)} | "
                  f"{_f(results['gate']['contact'])} / {_f(results['gate']['non_contact'])} | "
-                 f"{_f(results.get('injection', {}).get(results['main']), 4)} | "
+                 f"{_f(results.get('injection', {}).get(main), 4)} | "
                  f"{_f(results['tsne']['silhouette_cosine'])} |")
         for k, v in abl.items():
             r = t[v["row"]]

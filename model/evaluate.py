@@ -721,6 +721,7 @@ def _run_evaluation(stylizer, cfg: EvalConfig, weights: Path | str, untrained: b
 
     ablation_info: dict = {}
     for name, folder in cfg.ablations:
+        from morphostyle.model.config import diff as config_diff
         from morphostyle.model.stylizer import Stylizer, StylizerConfig
 
         st_a = Stylizer.load(folder, StylizerConfig(device="cpu"), base=weights)
@@ -728,8 +729,6 @@ def _run_evaluation(stylizer, cfg: EvalConfig, weights: Path | str, untrained: b
         key = f"ablation: {name} (alpha={cfg.alpha:g})"
         methods[key] = run_a.morphostyle(cfg.alpha, desc=f"ablation {name}")
         emb_a = style_embeddings(st_a, cache, cfg, quick_limit)
-        from morphostyle.model.config import diff as config_diff
-
         change = [d for d in config_diff(stylizer.model.cfg, st_a.model.cfg) if not d.startswith("name:")]
         ablation_info[name] = {"row": key, "weights": folder, "checkpoint": st_a.checkpoint_id, "change": change,
                                "gate": gate_contact(methods[key], st_a.model.cfg.downsample),

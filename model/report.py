@@ -64,19 +64,16 @@ def report_aux(weights: Path, data: WindowData) -> dict:
     return out
 
 
-def own_or_shipped(weights: Path, name: str) -> Path:
-    """``weights/name``, or the shipped one when a style-branch folder has none."""
-    return weights / name if (weights / name).is_file() else WEIGHTS_DIR / name
-
-
 @torch.no_grad()
 def report_sra(weights: Path, data: WindowData, alphas: tuple[float, ...] = (0.0, 0.5, 1.0),
                batch: int = 64) -> dict:
-    from morphostyle.model import losses as L
+    from morphostyle.model import measures as M
+    from morphostyle.motion.features import recover_from_ric
 
     st = Stylizer.load(weights)
-    clf_b, _ = load_module(own_or_shipped(weights, "style_classifier_b.safetensors"), "style_classifier_b")
-    content_clf, _ = load_module(own_or_shipped(weights, "content_classifier.safetensors"), "content_classifier")
+    clf_b, _ = load_module(Stylizer.resolve_checkpoint(weights, "style_classifier_b.safetensors"), "style_classifier_b")
+    content_clf, _ = load_module(Stylizer.resolve_checkpoint(weights, "content_classifier.safetensors"),
+                                 "content_classifier")
     items = []  # (clip index, requested style label index)
     for i in range(len(data.clips)):
         if data.style[i] < 0:
@@ -110,9 +107,7 @@ def report_sra(weights: Path, data: WindowData, alphas: tuple[float, ...] = (0.0
                 hits += pb == y
                 own_style += pb == data.style[i]
                 content_hits += int(content_clf(x).argmax(1)) == data.content[i]
-                lengths = L.feature_bone_lengths(torch.from_numpy(np.asarray(o, np.float32))[None])[0]  # (T, 21)
-                target = torch.from_numpy(np.asarray(data.clips[i].bones[1][1:], np.float32))  # (21,)
-                bone.append(float((lengths - target).abs().mean()) * 100)
+                bone.append(M.bone_length_mae(recover_from_ric(np.asarray(o, np.float32)), data.clips[i].bones[1]))
         n = len(items)
         out[f"alpha={alpha:g}"] = {"sra_requested": hits / n, "rate_own_style": own_style / n,
                                    "content_accuracy": content_hits / n, "pairs": n,

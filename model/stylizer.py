@@ -144,6 +144,12 @@ class Stylizer:
         return cls(model, np.zeros(F.FEATURE_DIM, np.float32), np.ones(F.FEATURE_DIM, np.float32), presets,
                    f"untrained-{cfg.name}-seed{seed}", config)
 
+    @staticmethod
+    def resolve_checkpoint(weights: Path | str, name: str, base: Path | str = WEIGHTS_DIR) -> Path:
+        """``weights/name``, or ``base/name`` when a style-branch folder has none (frozen models, judges)."""
+        own = Path(weights) / name
+        return own if own.is_file() else Path(base) / name
+
     @classmethod
     def load(cls, weights: Path | str = WEIGHTS_DIR, config: StylizerConfig = StylizerConfig(),
              base: Path | str = WEIGHTS_DIR) -> Stylizer:
@@ -160,7 +166,7 @@ class Stylizer:
         weights, base = Path(weights), Path(base)
         own = ["style.safetensors", "presets.safetensors"]
         missing = [n for n in own if not (weights / n).is_file()]
-        frozen = {n: (weights / n if (weights / n).is_file() else base / n)
+        frozen = {n: cls.resolve_checkpoint(weights, n, base)
                   for n in ("backbone.safetensors", "alignment.safetensors")}
         missing += [f"{n} (here or in {base})" for n, f in frozen.items() if not f.is_file()]
         if missing:

@@ -34,7 +34,6 @@ SHIPPED="--lr 3e-4 --set loss.w_style=1.0 --set loss.style_ramp_epochs=0 --set l
 one() {
     local name=$1 run=runs/ablation-$1 dest=model/weights/ablations/$1 resume=""
     case $name in rank-*|k4|dropout-*) dest=model/weights/sweeps/$name ;; esac
-    [ -n "${CHANGE[$name]:-}" ] || { echo "unknown ablation '$name' (one of: ${!CHANGE[*]})" >&2; return 2; }
     mkdir -p runs "$dest"
     [ -d "$run/last" ] && resume="--resume"
     # shellcheck disable=SC2086
