@@ -16,6 +16,8 @@ are buffers of this module (set by the trainer, stored in its checkpoint). T mus
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -110,8 +112,24 @@ class Decoder(nn.Module):
                    PadConv1d(w, cfg.feature_dim, 3, padding=p, lookahead=la)]
         self.net = nn.Sequential(*layers)
 
-    def forward(self, h: Tensor) -> Tensor:  # (B, W + 32, T') -> (B, 263, T)
-        return self.net(h)
+    @property
+    def n_blocks(self) -> int:
+        """Residual blocks in the decoder (the FiLM hook's block indices run over these)."""
+        return sum(len(m) for m in self.net if isinstance(m, nn.Sequential))
+
+    def forward(self, h: Tensor, film: Callable[[int, Tensor], Tensor] | None = None) -> Tensor:
+        """(B, W + 32, T') -> (B, 263, T); ``film(i, h)`` is applied after residual block i when given."""
+        if film is None:
+            return self.net(h)
+        i = 0
+        for layer in self.net:
+            if isinstance(layer, nn.Sequential):  # a ResNet1D
+                for block in layer:
+                    h = film(i, block(h))
+                    i += 1
+            else:
+                h = layer(h)
+        return h
 
 
 class Backbone(nn.Module):
@@ -177,11 +195,13 @@ class Backbone(nn.Module):
         q = self.fsq.indices_to_codes(idx).to(self.post_quant.weight.dtype)  # (B, T', d)
         return self.post_quant(q.transpose(1, 2)).transpose(1, 2)
 
-    def decode(self, c: Tensor, beta: Tensor) -> Tensor:
-        """Code (B, T', W) and shape vector beta (B, beta_dim) -> features (B, T, 263)."""
+    def decode(self, c: Tensor, beta: Tensor, film: Callable[[int, Tensor], Tensor] | None = None) -> Tensor:
+        """Code (B, T', W) and shape vector beta (B, beta_dim) -> features (B, T, 263).
+
+        ``film`` is an optional per-residual-block modulation (``film.DecoderFiLM.hook``)."""
         phi = self.shape_embed(beta.to(c.dtype))  # (B, 32)
         h = torch.cat([c.transpose(1, 2), phi[:, :, None].expand(-1, -1, c.shape[1])], dim=1)  # (B, W + 32, T')
-        return self.decoder(h).transpose(1, 2)  # (B, T, 263)
+        return self.decoder(h, film).transpose(1, 2)  # (B, T, 263)
 
     def forward(self, x: Tensor, beta: Tensor) -> tuple[Tensor, Tensor]:
         """Plain reconstruction: (B, T, 263), (B, beta_dim) -> x_hat (B, T, 263), indices (B, T')."""

@@ -92,6 +92,8 @@ class MPSMConfig:
     injection: str = "mpsm"  # "mpsm" | "concat" (w/o MPSM) | "adain": ablations of the paper (injection.py)
     use_gate: bool = True  # False: g = 1 everywhere (the "w/o temporal gate" ablation)
     alpha_default: float = 0.5  # stylization strength at inference when none is given
+    decoder_film: bool = False  # (ours) the style code also FiLM-modulates every decoder residual block (film.py)
+    film_hidden: int = 128  # hidden width of the FiLM head (ours)
 
 
 @dataclass(frozen=True)

@@ -134,7 +134,8 @@ class MorphoStyle(nn.Module):
         a = self.cfg.mpsm.alpha_train if alpha is None else alpha
         c = self.encode_content(x_c)  # (B, T/4, W)
         c_prime, gate = self.style.inject(c, s, a)
-        return self.decode(c_prime, beta), c_prime, gate
+        film = self.style.film.hook(s, gate, a) if self.style.film is not None else None
+        return self.backbone.decode(c_prime, beta, film), c_prime, gate
 
     def forward(self, x_c: Tensor, x_s: Tensor, caption_emb: Tensor | None, beta: Tensor,
                 alpha: float | Tensor | None = None) -> Tensor:

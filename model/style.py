@@ -22,6 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from morphostyle.model.config import ModelConfig
+from morphostyle.model.film import DecoderFiLM
 from morphostyle.model.fusion import StyleFusion
 from morphostyle.model.injection import build_injection
 from morphostyle.model.routing import JointRouter
@@ -66,6 +67,10 @@ class StyleBranch(nn.Module):
         # MPSM, or an ablation's injection (injection.py); the attribute keeps its name for every kind.
         self.mpsm = build_injection(cfg.mpsm, cfg.backbone.width, se.style_dim, cfg.backbone.padding,
                                     cfg.backbone.lookahead)
+        # Optional FiLM of the frozen decoder's residual blocks (film.py): one per block, down_t * depth.
+        n_blocks = cfg.backbone.down_t * cfg.backbone.depth
+        self.film = (DecoderFiLM(se.style_dim, cfg.backbone.width, n_blocks, cfg.mpsm.film_hidden)
+                     if cfg.mpsm.decoder_film else None)
 
     def encode(self, x_s: Tensor, target: Tensor | None, motion_encoder: nn.Module, drop: Tensor | None = None,
                residual_scale: float | None = None, generator: torch.Generator | None = None,

@@ -56,6 +56,7 @@ class TrainSettings:
     pairs: str = str(DEFAULT_PAIRS)  # shape-pair pool
     weights: str = ""  # folder with the trained backbone/aux checkpoints (style stage; default runs)
     limit_clips: int = 0  # use only the first N clips per split (tests)
+    snapshot_every: int = 0  # style stage: keep style + presets every N steps in <run>/snapshots/<step>/ (0 = none)
     stop_after: int = 0  # stop (after saving the resume state) once this many steps are done; 0 = run to the end
     progress: bool = True
 
@@ -292,6 +293,9 @@ def register(sub) -> None:
     p.add_argument("--cache", default=str(DEFAULT_CACHE), help="clip cache (morphostyle data build)")
     p.add_argument("--pairs", default=str(DEFAULT_PAIRS), help="shape-pair pool (morphostyle train pairs)")
     p.add_argument("--weights", help="style stage: folder with backbone/alignment/classifier checkpoints")
+    p.add_argument("--snapshot-every", dest="snapshot_every", type=int,
+                   help="style stage: keep the style branch and presets every N steps in <run>/snapshots/<step>/ "
+                        "(for learning curves: python -m morphostyle.model.report --weights <run>/snapshots/<step>)")
     p.add_argument("--jobs", type=int, default=2, help="pairs: worker processes")
     p.add_argument("--resume", action="store_true", help="continue from the run folder's last state")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

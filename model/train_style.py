@@ -233,6 +233,29 @@ def save_presets(path: Path, presets: dict[str, np.ndarray], mean: np.ndarray, s
     return path
 
 
+def write_presets(folder: Path, model: MorphoStyle, data: WindowData, cap_emb: torch.Tensor, device,
+                  mean: np.ndarray, std: np.ndarray, fingerprint: str) -> Path:
+    """``folder/presets.safetensors`` from the current style branch (one code per style label)."""
+    import json
+
+    presets = compute_presets(model, data, cap_emb, device)
+    meta = {"format": "morphostyle-presets/1", "config_name": model.cfg.name, "data_fingerprint": fingerprint,
+            "styles": json.dumps(sorted(presets)), "method": "mean fused code of the label's train references"}
+    return save_presets(folder / "presets.safetensors", presets, mean, std, meta)
+
+
+def save_snapshot(run: Run, step: int, model: MorphoStyle, data: WindowData, cap_emb: torch.Tensor, device,
+                  mean: np.ndarray, std: np.ndarray, fingerprint: str) -> Path:
+    """A style-branch folder (style + presets) of this step, loadable as ``--weights`` by the report."""
+    folder = run.dir / "snapshots" / f"{step:06d}"
+    folder.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(folder / "style.safetensors", model.style, model.cfg, "style", data_fingerprint=fingerprint,
+                    extra={"step": step})
+    write_presets(folder, model, data, cap_emb, device, mean, std, fingerprint)
+    model.style.train()
+    return folder
+
+
 def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfig | None = None) -> dict[str, float]:
     """Train (or resume) the style branch; writes ``<run>/style.safetensors`` and ``<run>/presets.safetensors``."""
     import json
@@ -279,6 +302,8 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
         if done % s.val_every == 0 or done == steps:
             val = validate(trainer, pairs["val"], cap_emb, device, batch, s.window)
             run.log({"step": done, "val": val})
+        if s.snapshot_every and done % s.snapshot_every == 0:
+            save_snapshot(run, done, model, data["train"], cap_emb, device, mean, std, fp)
         if done % s.save_every == 0 or done == steps or done == s.stop_after:
             run.save_state(done, {"style": model.style}, {"style": trainer.optimizer})
         if done == s.stop_after and done < steps:
@@ -290,10 +315,6 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
         val = validate(trainer, pairs["val"], cap_emb, device, batch, s.window)
     run.save_final("style", model.style, {"val": val}, {"steps": steps, "batch": batch, "window": s.window,
                                                              "optim": {"lr": ocfg.lr, "warmup": ocfg.warmup_steps}})
-    presets = compute_presets(model, data["train"], cap_emb, device)
-    meta = {"format": "morphostyle-presets/1", "config_name": cfg.name, "data_fingerprint": fp,
-            "styles": json.dumps(sorted(presets)), "method": "mean fused code of the label's train references"}
-    save_presets(run.dir / "presets.safetensors", presets, mean, std, meta)
+    write_presets(run.dir, model, data["train"], cap_emb, device, mean, std, fp)
     run.log({"step": steps, "event": "done", "seconds": round(run.elapsed(), 1)})
-    _ = save_checkpoint  # re-exported for tests that write style checkpoints
     return val
