@@ -258,7 +258,6 @@ def save_snapshot(run: Run, step: int, model: MorphoStyle, data: WindowData, cap
 
 def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfig | None = None) -> dict[str, float]:
     """Train (or resume) the style branch; writes ``<run>/style.safetensors`` and ``<run>/presets.safetensors``."""
-    import json
 
     from tqdm import tqdm
 
