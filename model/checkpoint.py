@@ -58,6 +58,9 @@ def code_revision(repo: Path | None = None) -> str | None:
         return None
 
 
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"  # the shipped checkpoints (package data)
+
+
 @dataclass
 class Checkpoint:
     path: Path
@@ -179,10 +182,10 @@ def load_checkpoint(path: str | Path, module: nn.Module, kind: str,
 
 def build_module(kind: str, cfg: ModelConfig) -> nn.Module:
     """A fresh component of ``kind`` for ``cfg``."""
-    from morphostyle.model.alignment import AlignmentModel
-    from morphostyle.model.backbone import Backbone
-    from morphostyle.model.classifiers import ConvAttentionClassifier, TransformerClassifier
-    from morphostyle.model.style import StyleBranch
+    from morphostyle.model.nets.alignment import AlignmentModel
+    from morphostyle.model.nets.backbone import Backbone
+    from morphostyle.model.nets.classifiers import ConvAttentionClassifier, TransformerClassifier
+    from morphostyle.model.nets.style import StyleBranch
 
     builders = {
         "backbone": lambda: Backbone(cfg.backbone),

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from morphostyle.errors import ConfigError
-from morphostyle.motion.labels import CONTENTS, STYLES
+from morphostyle.motion.data.labels import CONTENTS, STYLES
 
 FEATURE_DIM = 263  # HumanML3D features per frame
 NUM_JOINTS = 22  # SMPL joint order

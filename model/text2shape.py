@@ -32,10 +32,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from morphostyle.motion.body import BETA_DIM, NEUTRAL_BETA, BetaSampler, age_to_years, years_to_age
-from morphostyle.motion.shape_model import MEASUREMENT_NAMES
+from morphostyle.model.checkpoint import WEIGHTS_DIR
+from morphostyle.motion.body.presets import BETA_DIM, NEUTRAL_BETA, BetaSampler, age_to_years, years_to_age
+from morphostyle.motion.body.shape_model import MEASUREMENT_NAMES
 
-WEIGHTS = Path(__file__).resolve().parent / "weights" / "text2shape.safetensors"
+WEIGHTS = WEIGHTS_DIR / "text2shape.safetensors"
 TEXT_DIM = 384
 
 # ------------------------------------------------------------------------------------ parsing
@@ -236,7 +237,7 @@ def load_head(path: Path = WEIGHTS) -> ShapeHead:
 
 def _encode(texts: list[str]) -> torch.Tensor:
     """(B, 384 + V) head input: sentence embeddings and body-word presence."""
-    from morphostyle.model.text_encoder import encode_texts
+    from morphostyle.model.nets.text_encoder import encode_texts
 
     return torch.cat([encode_texts(texts), bag_of_words(texts)], dim=1)
 
@@ -253,7 +254,7 @@ class TextShape:
 
 def text_to_shape(text: str) -> TextShape:
     """Free text -> body (see module doc). Never raises on any string."""
-    from morphostyle.motion.shape_fit import fit_measurements
+    from morphostyle.motion.body.shape_fit import fit_measurements
 
     parsed = parse_text(text if isinstance(text, str) else str(text))
     messages = list(parsed.messages)
@@ -305,7 +306,7 @@ HELDOUT_TEMPLATES = ("picture a {adjs} {noun}", "someone like a {adjs} {noun}", 
 
 
 def make_sentence(beta: np.ndarray, rng: np.random.Generator, templates: tuple[str, ...]) -> str:
-    from morphostyle.motion.describe import qualities
+    from morphostyle.motion.body.describe import qualities
 
     q = qualities(beta)
     # Words are dropped at random (and nouns made generic) so that the head learns the population
@@ -358,7 +359,7 @@ def train(n: int = 4000, epochs: int = 150, seed: int = 0, out: Path = WEIGHTS, 
 
 def evaluate(log=print) -> dict[str, float]:
     """Held-out evaluation: templates/phrasings never seen in training."""
-    from morphostyle.motion.shape_model import measurements_for
+    from morphostyle.motion.body.shape_model import measurements_for
 
     res: dict[str, float] = {}
     errs = []

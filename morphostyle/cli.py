@@ -16,12 +16,12 @@ from morphostyle import __version__
 from morphostyle.errors import MorphoStyleError
 
 COMMAND_MODULES: list[str] = [
-    "morphostyle.motion.cli",
-    "morphostyle.motion.body_cli",
+    "morphostyle.motion.data.cli",
+    "morphostyle.model.body_cli",
     "morphostyle.viewer.cli",
-    "morphostyle.model.cli",
+    "morphostyle.model.infer.cli",
     "morphostyle.runtime.cli",
-    "morphostyle.model.eval_cli",
+    "morphostyle.model.eval.cli",
     "morphostyle.demo",
 ]
 

@@ -83,7 +83,8 @@ def default_output() -> Path:
 
 def load_stylizer(untrained: bool, device: str):
     """(Stylizer, description): the trained weights when all are there, else the untrained model (said)."""
-    from morphostyle.model.stylizer import WEIGHTS_DIR, Stylizer, StylizerConfig
+    from morphostyle.model.checkpoint import WEIGHTS_DIR
+    from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
 
     cfg = StylizerConfig(device=device)
     if not untrained:
@@ -99,7 +100,7 @@ def load_stylizer(untrained: bool, device: str):
 
 
 def _check(args: argparse.Namespace, stylizer) -> None:
-    from morphostyle.motion.body import PRESETS
+    from morphostyle.motion.body.presets import PRESETS
     from morphostyle.viewer.live import target_of
 
     if args.style not in stylizer.style_presets:

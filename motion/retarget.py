@@ -35,7 +35,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from morphostyle.errors import DataError
-from morphostyle.motion.body import resolve_body
+from morphostyle.motion.body.presets import resolve_body
 from morphostyle.motion.skeleton import (
     FOOT_LEFT,
     FOOT_RIGHT,
@@ -77,7 +77,7 @@ def target_skeleton(target: str | np.ndarray | list[float] | dict | Skeleton) ->
     """A preset name, beta or Skeleton -> the target rest skeleton."""
     if isinstance(target, Skeleton):
         return target
-    from morphostyle.motion.shape_model import ShapeModel
+    from morphostyle.motion.body.shape_model import ShapeModel
 
     return ShapeModel.load().skeleton(resolve_body(target))
 

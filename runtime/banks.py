@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from morphostyle.errors import MorphoStyleError
-from morphostyle.model.stylizer import Body, Stylizer
+from morphostyle.model.infer.stylizer import Body, Stylizer
 from morphostyle.motion.skeleton import JOINT_NAMES, PARENTS, Skeleton
 from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.protocol.messages import Style, Target
@@ -84,7 +84,7 @@ def _encode_uncached(st: Stylizer, feats: np.ndarray, caption: str | None) -> to
     """The style code of raw features, bypassing every cache (the naive baseline)."""
     cap = None
     if caption:
-        from morphostyle.model.text_encoder import encode_texts
+        from morphostyle.model.nets.text_encoder import encode_texts
 
         cap = encode_texts([caption]).to(st.device)
     x = st.normalize(feats)[None]

@@ -68,7 +68,7 @@ def _stylizer(device: str):
     import torch
 
     from morphostyle.errors import DataError
-    from morphostyle.model.stylizer import Stylizer, StylizerConfig
+    from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
 
     torch.set_num_threads(1)
     try:

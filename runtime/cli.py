@@ -16,7 +16,7 @@ import sys
 def _stylizer(args: argparse.Namespace):
     import torch
 
-    from morphostyle.model.stylizer import Stylizer, StylizerConfig
+    from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
 
     if getattr(args, "threads", None):
         torch.set_num_threads(args.threads)

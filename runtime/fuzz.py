@@ -85,7 +85,7 @@ def run_fuzz(count: int = 100_000, seed: int = 0, max_seconds: float = 600.0, en
     if endpoint is None:
         import torch
 
-        from morphostyle.model.stylizer import Stylizer
+        from morphostyle.model.infer.stylizer import Stylizer
         from morphostyle.runtime.config import WorkerConfig
         from morphostyle.runtime.log import JsonLog
         from morphostyle.runtime.worker import Worker

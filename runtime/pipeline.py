@@ -32,7 +32,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from morphostyle.model.stylizer import Body
+from morphostyle.model.infer.stylizer import Body
 from morphostyle.motion import features as F
 from morphostyle.motion.kinematics import fit_branch_rest, forward_kinematics, inverse_kinematics
 from morphostyle.motion.rotations import qinv, qnormalize, qrot

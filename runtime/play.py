@@ -55,7 +55,7 @@ def source_of(path: str, how: str) -> tuple[m.Source, np.ndarray, float]:
 
 
 def target_of(body: str) -> m.Target:
-    from morphostyle.motion.body import PRESETS
+    from morphostyle.motion.body.presets import PRESETS
 
     return m.Target(kind="preset", name=body) if body in PRESETS else m.Target(kind="text", text=body)
 

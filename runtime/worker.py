@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import zmq
 
-from morphostyle.model.stylizer import Stylizer
+from morphostyle.model.infer.stylizer import Stylizer
 from morphostyle.motion.rigs import BUILTIN_RIGS
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.codec import Sequencer, decode, encode, encode_pub, error_from, error_reply

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from morphostyle.model.stylizer import Stylizer
+from morphostyle.model.infer.stylizer import Stylizer
 from morphostyle.motion.convert import load_canonical
 from morphostyle.viewer.renderer import Renderer
 from morphostyle.viewer.scene import Actor, Overlay, side_by_side

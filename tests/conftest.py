@@ -12,10 +12,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the sentence encoder ships its w
 REPO = Path(__file__).resolve().parents[1]
 
 
-def data_root() -> Path:
-    """``$MORPHOSTYLE_DATA`` or ``../shared/data`` beside the repository."""
-    env = os.environ.get("MORPHOSTYLE_DATA")
-    return Path(env) if env else REPO.parent / "shared" / "data"
+from morphostyle.paths import data_root  # noqa: E402  ($MORPHOSTYLE_DATA or ../shared/data beside the checkout)
 
 
 @pytest.fixture(scope="session")

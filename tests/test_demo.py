@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from test_viewer_live import clusters, needs_xvfb, xvfb
+from tests_helpers import clusters, needs_xvfb, xvfb
 
 from morphostyle.viewer.live import INPUT_COLOR, OUTPUT_COLOR
 

@@ -5,10 +5,12 @@ from __future__ import annotations
 import contextlib
 import os
 import select
+import shutil
 import subprocess
 from collections.abc import Iterator
 
 import numpy as np
+import pytest
 
 from morphostyle.runtime.synth import synthetic_walk as _walk
 
@@ -35,3 +37,14 @@ def xvfb(screen: str = "1024x768x24") -> Iterator[str]:
         os.close(read_fd)
         proc.terminate()
         proc.wait(timeout=10)
+
+
+needs_xvfb = pytest.mark.skipif(shutil.which("Xvfb") is None, reason="Xvfb is not installed (scripts/setup.sh does)")
+
+
+def clusters(image: np.ndarray, color: tuple[float, float, float], tol: int = 60) -> np.ndarray:
+    """(N, 2) pixel coordinates (x, y) close to an actor colour (its shaded body is near it)."""
+    ref = np.asarray(color) * 255.0
+    d = np.abs(image.astype(np.float64) - ref).max(-1)
+    ys, xs = np.nonzero(d < tol)
+    return np.stack([xs, ys], 1)

@@ -1,0 +1,203 @@
+"""The issue's numbers on the test split, measured from the shipped checkpoints (issue 4 items 2, 3 and bars).
+
+``python -m morphostyle.model.eval.parts [--weights model/weights] [--out runs/report] [--parts ...]``
+prints and writes (``<out>/report.json``) each part:
+
+* ``backbone``: reconstruction MPJPE (mm, root-relative and global), bone-length error against the
+  target body (cm), codebook perplexity and fraction of the 1,000 codes used, on the first 196 rows
+  of every test clip on every pool body (shorter clips edge-padded, padded rows not counted);
+* ``aux``: alignment R@1/R@3 (groups of 32) and the test accuracies of style classifiers A, B and
+  the content classifier (every test clip on every pool body);
+* ``sra``: for each labelled test clip (first <= 196 rows, on its first sampled pool body) and each
+  requested style y != its own, the rate at which style classifier B (never used in training) assigns
+  y to the output at alpha in {0, 0.5, 1}, and the content classifier's accuracy on those outputs;
+  alpha = 0 is the un-stylised reconstruction, so its rate is the baseline; also the decoder's
+  bone-length MAE against the target body (cm, before the Stylizer makes bones exact). With
+  ``--split val --weights FOLDER`` it compares style-branch runs without touching the test split (a
+  FOLDER holding only a run's ``style`` and ``presets`` takes the rest from the shipped weights);
+* ``bvh``: ``morphostyle stylize`` of a real Bandai test walk with every style preset onto the
+  ``child`` and ``tall`` bodies; each BVH is read back with the motion core and checked for the
+  target bone lengths (max error, mm) and feet on the floor (lowest foot height over the clip, and
+  the median over frames of the lower foot's height, cm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from morphostyle.model.checkpoint import WEIGHTS_DIR, load_module
+from morphostyle.model.infer.stylizer import Stylizer
+from morphostyle.model.train.common import CAPTIONS_CACHE, DEFAULT_CACHE, DEFAULT_PAIRS
+from morphostyle.model.train.data import EVAL_WINDOW, PairPool, WindowData, caption_embeddings, load_clips
+from morphostyle.motion.data.dataset import ClipCache
+from morphostyle.motion.data.labels import STYLES
+from morphostyle.paths import data_root, runs_dir
+
+PARTS = ("backbone", "aux", "sra", "bvh")
+
+
+def test_data(cache: ClipCache, pool: PairPool, split: str = "test") -> WindowData:
+    return WindowData(load_clips(cache, pool, cache.split(split)), *cache.stats())
+
+
+def report_backbone(weights: Path, data: WindowData) -> dict:
+    from morphostyle.model.train.backbone import evaluate_backbone
+
+    model, _ = load_module(weights / "backbone.safetensors", "backbone")
+    return evaluate_backbone(model, data, torch.device("cpu"), all_bodies=True)
+
+
+def report_aux(weights: Path, data: WindowData) -> dict:
+    from morphostyle.model.train.aux import KINDS, evaluate_aux
+
+    captions = data.captions
+    cap = torch.from_numpy(caption_embeddings(captions, CAPTIONS_CACHE))
+    out = {}
+    for kind in KINDS:
+        model, _ = load_module(weights / f"{kind}.safetensors", kind)
+        out[kind] = evaluate_aux(kind, model, data, cap, torch.device("cpu"))
+    return out
+
+
+@torch.no_grad()
+def report_sra(weights: Path, data: WindowData, alphas: tuple[float, ...] = (0.0, 0.5, 1.0),
+               batch: int = 64) -> dict:
+    from morphostyle.model.eval import measures as M
+    from morphostyle.motion.features import recover_from_ric
+
+    st = Stylizer.load(weights)
+    clf_b, _ = load_module(Stylizer.resolve_checkpoint(weights, "style_classifier_b.safetensors"), "style_classifier_b")
+    content_clf, _ = load_module(Stylizer.resolve_checkpoint(weights, "content_classifier.safetensors"),
+                                 "content_classifier")
+    items = []  # (clip index, requested style label index)
+    for i in range(len(data.clips)):
+        if data.style[i] < 0:
+            continue
+        for y, name in enumerate(STYLES):
+            if name in st.presets and y != data.style[i]:
+                items.append((i, y))
+    out: dict[str, dict] = {}
+    for alpha in alphas:
+        hits = content_hits = own_style = 0
+        bone: list[float] = []
+        plain_cache: dict[int, np.ndarray] = {}
+        for a in range(0, len(items), batch):
+            chunk = items[a:a + batch]
+            if alpha == 0.0:  # the same reconstruction for every y: compute once per clip
+                todo = [i for i, _ in chunk if i not in plain_cache]
+                if todo:
+                    wins = [data.clips[i].features[:EVAL_WINDOW] for i in todo]
+                    res = st.stylize_windows(wins, [st.presets[STYLES[0]]] * len(todo),
+                                             [data.clips[i].betas[1] for i in todo], [0.0] * len(todo))
+                    plain_cache.update(zip(todo, res, strict=True))
+                outs = [plain_cache[i] for i, _ in chunk]
+            else:
+                outs = st.stylize_windows([data.clips[i].features[:EVAL_WINDOW] for i, _ in chunk],
+                                          [st.presets[STYLES[y]] for _, y in chunk],
+                                          [data.clips[i].betas[1] for i, _ in chunk], [alpha] * len(chunk))
+            for (i, y), o in zip(chunk, outs, strict=True):
+                n = max(4, len(o) - len(o) % 4)
+                x = st.normalize(o[:n])[None]
+                pb = int(clf_b(x).argmax(1))
+                hits += pb == y
+                own_style += pb == data.style[i]
+                content_hits += int(content_clf(x).argmax(1)) == data.content[i]
+                bone.append(M.bone_length_mae(recover_from_ric(np.asarray(o, np.float32)), data.clips[i].bones[1]))
+        n = len(items)
+        out[f"alpha={alpha:g}"] = {"sra_requested": hits / n, "rate_own_style": own_style / n,
+                                   "content_accuracy": content_hits / n, "pairs": n,
+                                   "bone_mae_decoder_cm": float(np.mean(bone))}
+    out["clips"] = len({i for i, _ in items})
+    out["body"] = "each clip's first sampled pool body"
+    return out
+
+
+def find_walk(cache: ClipCache) -> dict:
+    """A Bandai test walk (neutral-style if there is one)."""
+    walks = [c for c in cache.split("test") if c["dataset"].startswith("bandai") and c["content"] == "walk"]
+    if not walks:
+        walks = [c for c in cache.clips if c["dataset"].startswith("bandai") and c["content"] == "walk"]
+    walks.sort(key=lambda c: (c["style"] != "normal", c["clip_id"]))
+    return walks[0]
+
+
+def report_bvh(weights: Path, cache: ClipCache, out_dir: Path, data_root: Path) -> dict:
+    from morphostyle.cli import main as cli_main
+    from morphostyle.motion.body.presets import preset
+    from morphostyle.motion.body.shape_model import skeleton_for
+    from morphostyle.motion.bvh import read_bvh
+    from morphostyle.motion.retarget import FOOT_JOINTS
+    from morphostyle.motion.skeleton import bone_lengths_of
+
+    walk = find_walk(cache)
+    source = f"{data_root / walk['archive']}::{walk['member']}"
+    st = Stylizer.load(weights)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for body in ("child", "tall"):
+        skel = skeleton_for(preset(body))
+        target, names = skel.bone_lengths, skel.names
+        for style in st.presets:
+            path = out_dir / f"walk_{style}_{body}.bvh"
+            rc = cli_main(["stylize", source, "--style", style, "--body", body, "--alpha", "1.0",
+                           "--weights", str(weights), "-o", str(path)])
+            bvh = read_bvh(path, units="m").reordered(names)  # the canonical joint order
+            pos, _ = bvh.global_positions()  # (T, 22, 3)
+            bone_err = float(np.abs(bone_lengths_of(pos, bvh.parents)[:, 1:] - target[1:]).max())
+            feet = pos[:, list(FOOT_JOINTS), 1]  # (T, 4)
+            rows.append({"style": style, "body": body, "rc": rc, "frames": int(len(pos)),
+                         "bone_err_max_mm": bone_err * 1000, "lowest_foot_cm": float(feet.min() * 100),
+                         "median_lower_foot_cm": float(np.median(feet.min(axis=1)) * 100)})
+    return {"clip": walk["clip_id"], "source": source, "files": len(rows),
+            "bone_err_max_mm": max(r["bone_err_max_mm"] for r in rows),
+            "lowest_foot_cm_range": [min(r["lowest_foot_cm"] for r in rows), max(r["lowest_foot_cm"] for r in rows)],
+            "median_lower_foot_cm_max": max(r["median_lower_foot_cm"] for r in rows),
+            "all_rc_zero": all(r["rc"] == 0 for r in rows), "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m morphostyle.model.eval.parts", description=__doc__.split("\n")[0])
+    ap.add_argument("--weights", default=str(WEIGHTS_DIR))
+    ap.add_argument("--cache", default=str(DEFAULT_CACHE))
+    ap.add_argument("--pairs", default=str(DEFAULT_PAIRS))
+    ap.add_argument("--data", default=str(data_root()))
+    ap.add_argument("--out", default=str(runs_dir("report")))
+    ap.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
+    ap.add_argument("--split", default="test", choices=("train", "val", "test"),
+                    help="split of the backbone/aux/sra parts (val: to compare runs, keeping test for the report)")
+    ap.add_argument("--alphas", nargs="+", type=float, default=[0.0, 0.5, 1.0], help="sra: alphas")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    weights, out = Path(args.weights), Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache, pool = ClipCache(args.cache), PairPool(args.pairs)
+    data = test_data(cache, pool, args.split) if set(args.parts) & {"backbone", "aux", "sra"} else None
+    path = out / "report.json"
+    result = json.loads(path.read_text()) if path.exists() else {}
+    for part in args.parts:
+        t0 = time.perf_counter()
+        if part == "backbone":
+            r = report_backbone(weights, data)
+        elif part == "aux":
+            r = report_aux(weights, data)
+        elif part == "sra":
+            r = report_sra(weights, data, tuple(args.alphas))
+        else:
+            r = report_bvh(weights, cache, out / "bvh", Path(args.data))
+        r["seconds"] = round(time.perf_counter() - t0, 1)
+        r["split"] = args.split
+        result[part] = r
+        print(json.dumps({part: {k: v for k, v in r.items() if k != "rows"}}, indent=1, default=float))
+        path.write_text(json.dumps(result, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

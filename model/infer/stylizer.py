@@ -1,0 +1,365 @@
+"""Inference API: content motion + style + body + alpha -> stylised motion on the target body.
+
+``Stylizer`` wraps a ``MorphoStyle`` generator (paper Sec. 3) with everything inference needs:
+the backbone's feature Mean/Std, style presets (one code per style label), an LRU cache of style
+codes keyed by (reference, caption, checkpoint) and of bodies, and the conversions between joint
+positions and HumanML3D features. It is what ``morphostyle stylize`` and the runtime worker call.
+
+Semantics (paper Sec. 3.4): content is stylised in windows of ``chunk`` = 196 feature rows; a
+longer clip is cut into windows that overlap by ``overlap`` rows, the windows of every request are
+run in *one* forward pass, and overlapping rows are cross-faded linearly in feature space. The
+whole clip is then recovered once from its features, so the output has one continuous root
+trajectory (no jump at window boundaries). The decoder is shape-conditioned, so its output is
+already on the target body; bone lengths are then made exact by replaying each bone's direction
+with the target's length, the clip is put on the floor (lowest joint at y = 0), and local
+rotations come from IK on the target skeleton with its branch directions fitted to the motion
+(``kinematics.fit_branch_rest``), so FK of the rotations gives the joints back.
+
+alpha is the overall stylisation strength of MPSM (``c' = c + alpha g r(s)``): alpha = 0 is
+exactly the plain reconstruction on the target body, 1 the training strength, > 1 exaggerates.
+Conventions: Y up, +Z forward, metres, 20 fps, quaternions (w, x, y, z).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from morphostyle.errors import ConfigError, DataError
+from morphostyle.model.checkpoint import WEIGHTS_DIR
+from morphostyle.model.config import ModelConfig, get_config
+from morphostyle.model.nets.generator import MorphoStyle
+from morphostyle.model.nets.style import StyleCode
+from morphostyle.motion import features as F
+from morphostyle.motion.data.labels import STYLES
+from morphostyle.motion.kinematics import fit_branch_rest, inverse_kinematics
+from morphostyle.motion.skeleton import NUM_JOINTS, Skeleton
+
+
+@dataclass(frozen=True)
+class StylizerConfig:
+    """Inference settings."""
+
+    chunk: int = 196  # feature rows per window (the paper's T); a multiple of the backbone's 4
+    overlap: int = 32  # rows shared by consecutive windows, cross-faded; a multiple of 4, < chunk
+    default_alpha: float = 0.5  # stylisation strength when none is given (paper: 0.5 at inference)
+    max_alpha: float = 2.0  # larger strengths are refused (the protocol's bound)
+    style_cache: int = 256  # style codes kept (LRU)
+    body_cache: int = 64  # bodies kept (LRU)
+    device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
+
+
+@dataclass(frozen=True)
+class Body:
+    """A target body: its beta (6,), rest skeleton on the canonical topology, and a label."""
+
+    label: str
+    beta: np.ndarray  # (6,)
+    skeleton: Skeleton
+    messages: tuple[str, ...] = ()
+
+
+@dataclass
+class Stylized:
+    """Stylised motion on the target body (T frames)."""
+
+    joints: np.ndarray  # (T, 22, 3) global positions
+    rotations: np.ndarray  # (T, 22, 4) local rotations on ``rest`` (BVH convention)
+    rest: Skeleton  # the target skeleton with branch directions fitted to this motion
+    features: np.ndarray  # (T - 1, 263) raw (de-normalised) features
+    body: Body
+    alpha: float
+
+
+class _LRU(OrderedDict):
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.size = size
+        self.hits = 0
+        self.misses = 0
+
+    def fetch(self, key):
+        if key in self:
+            self.move_to_end(key)
+            self.hits += 1
+            return self[key]
+        self.misses += 1
+        return None
+
+    def store(self, key, value) -> None:
+        self[key] = value
+        self.move_to_end(key)
+        while len(self) > self.size:
+            self.popitem(last=False)
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+class Stylizer:
+    """Stylise motion with a MorphoStyle generator (see the module docstring)."""
+
+    def __init__(self, model: MorphoStyle, mean: np.ndarray, std: np.ndarray,
+                 style_presets: dict[str, np.ndarray], checkpoint_id: str,
+                 config: StylizerConfig = StylizerConfig()) -> None:
+        if config.chunk % model.cfg.downsample or config.overlap % model.cfg.downsample:
+            raise ConfigError(f"chunk {config.chunk} and overlap {config.overlap} must be multiples of "
+                              f"{model.cfg.downsample}")
+        if not 0 <= config.overlap < config.chunk:
+            raise ConfigError(f"overlap {config.overlap} must be in [0, chunk {config.chunk})")
+        self.config = config
+        self.device = _device(config.device)
+        self.model = model.to(self.device).eval()
+        self.mean = torch.as_tensor(np.asarray(mean, np.float32), device=self.device)  # (263,)
+        self.std = torch.as_tensor(np.asarray(std, np.float32), device=self.device)  # (263,)
+        self.presets = {k: torch.as_tensor(np.asarray(v, np.float32), device=self.device)
+                        for k, v in style_presets.items()}  # label -> (S,)
+        self.checkpoint_id = checkpoint_id
+        self._styles = _LRU(config.style_cache)
+        self._bodies = _LRU(config.body_cache)
+
+    # ------------------------------------------------------------------------ construction
+
+    @classmethod
+    def untrained(cls, config_name: str = "small", seed: int = 0, config: StylizerConfig = StylizerConfig(),
+                  model_config: ModelConfig | None = None) -> Stylizer:
+        """A randomly initialised generator of the same interface (for tests before training).
+
+        Mean/Std are identity and the style presets are seeded random codes, one per style label.
+        """
+        cfg = model_config or get_config(config_name)
+        torch.manual_seed(seed)
+        model = MorphoStyle(cfg)
+        gen = np.random.default_rng(seed)
+        presets = {s: gen.normal(size=cfg.style_dim).astype(np.float32) for s in STYLES}
+        return cls(model, np.zeros(F.FEATURE_DIM, np.float32), np.ones(F.FEATURE_DIM, np.float32), presets,
+                   f"untrained-{cfg.name}-seed{seed}", config)
+
+    @staticmethod
+    def resolve_checkpoint(weights: Path | str, name: str, base: Path | str = WEIGHTS_DIR) -> Path:
+        """``weights/name``, or ``base/name`` when a style-branch folder has none (frozen models, judges)."""
+        own = Path(weights) / name
+        return own if own.is_file() else Path(base) / name
+
+    @classmethod
+    def load(cls, weights: Path | str = WEIGHTS_DIR, config: StylizerConfig = StylizerConfig(),
+             base: Path | str = WEIGHTS_DIR) -> Stylizer:
+        """The checkpoints in ``weights``: style branch and presets, with the backbone and alignment model.
+
+        A style-branch folder (only ``style.safetensors`` and ``presets.safetensors``, as the ablations
+        in ``model/weights/ablations/`` are) takes the frozen backbone and alignment model from ``base``
+        (the shipped weights); the style checkpoint's configuration must match that backbone's.
+        """
+        from safetensors.numpy import load_file
+
+        from morphostyle.model.checkpoint import load_module, read_checkpoint
+
+        weights, base = Path(weights), Path(base)
+        own = ["style.safetensors", "presets.safetensors"]
+        missing = [n for n in own if not (weights / n).is_file()]
+        frozen = {n: cls.resolve_checkpoint(weights, n, base)
+                  for n in ("backbone.safetensors", "alignment.safetensors")}
+        missing += [f"{n} (here or in {base})" for n, f in frozen.items() if not f.is_file()]
+        if missing:
+            raise DataError(f"no trained checkpoints in {weights}: missing {', '.join(missing)}",
+                            "train them with 'morphostyle train backbone|aux|style' or pass --untrained")
+        backbone, bck = load_module(frozen["backbone.safetensors"], "backbone")
+        alignment, _ = load_module(frozen["alignment.safetensors"], "alignment", bck.config)
+        style_ck = read_checkpoint(weights / "style.safetensors")
+        if style_ck.config.backbone != bck.config.backbone:
+            raise DataError(f"{weights / 'style.safetensors'} was trained on another backbone configuration than "
+                            f"{frozen['backbone.safetensors']}",
+                            "put the backbone it was trained with beside it, or pass that folder as base")
+        model = MorphoStyle(style_ck.config, backbone=backbone, alignment=alignment)
+        model.style.load_state_dict(style_ck.state, strict=True)
+        arrays = load_file(str(weights / "presets.safetensors"))
+        mean, std = arrays.pop("__mean__"), arrays.pop("__std__")
+        files = [frozen["backbone.safetensors"], frozen["alignment.safetensors"]] + [weights / n for n in own]
+        ident = hashlib.sha256(b"".join(f.read_bytes()[:4096] for f in files)).hexdigest()[:12]
+        return cls(model, mean, std, arrays, f"{style_ck.config.name}-{ident}", config)
+
+    # ------------------------------------------------------------------------------ bodies
+
+    @property
+    def style_presets(self) -> tuple[str, ...]:
+        return tuple(self.presets)
+
+    @property
+    def body_presets(self) -> tuple[str, ...]:
+        from morphostyle.motion.body.presets import PRESETS
+
+        return tuple(PRESETS)
+
+    def body(self, spec: str | np.ndarray | list[float] | Body) -> Body:
+        """A preset name, free text ("a 190 cm tall heavy man") or beta (6,) -> Body (cached)."""
+        if isinstance(spec, Body):
+            return spec
+        key = spec if isinstance(spec, str) else np.asarray(spec, np.float64).round(6).tobytes()
+        hit = self._bodies.fetch(key)
+        if hit is not None:
+            return hit
+        from morphostyle.motion.body.presets import PRESETS, as_beta, preset
+        from morphostyle.motion.body.shape_model import skeleton_for
+
+        messages: tuple[str, ...] = ()
+        if isinstance(spec, str):
+            if spec in PRESETS:
+                beta, label = preset(spec), spec
+            else:
+                from morphostyle.model.text2shape import text_to_shape
+
+                shape = text_to_shape(spec)
+                beta, label, messages = shape.beta, spec, tuple(shape.messages)
+        else:
+            beta, label = as_beta(spec), "beta"
+        body = Body(label, np.asarray(beta, np.float64), skeleton_for(beta), messages)
+        self._bodies.store(key, body)
+        return body
+
+    # ------------------------------------------------------------------------------ styles
+
+    def style_code(self, style: str | np.ndarray, caption: str | None = None) -> torch.Tensor:
+        """A preset label, or a reference motion as joint positions (T, 22, 3) at 20 fps (or raw
+        features (T, 263)) with an optional caption -> fused style code (S,), cached."""
+        if isinstance(style, str):
+            if style not in self.presets:
+                raise ConfigError(f"unknown style preset {style!r}",
+                                  f"use a reference BVH or one of: {', '.join(self.presets)}")
+            return self.presets[style]
+        ref = np.asarray(style, np.float32)
+        key = (hashlib.sha256(ref.tobytes() + str(ref.shape).encode()).hexdigest(), caption, self.checkpoint_id)
+        hit = self._styles.fetch(key)
+        if hit is not None:
+            return hit
+        feats = self.features_of(ref) if ref.ndim == 3 else ref  # (T_s, 263)
+        x_s = self.normalize(feats)[None]  # (1, T_s, 263)
+        cap = None
+        if caption:
+            from morphostyle.model.nets.text_encoder import encode_texts
+
+            cap = encode_texts([caption]).to(self.device)  # (1, 384)
+        with torch.no_grad():
+            code: StyleCode = self.model.encode_style(x_s, cap, drop=torch.zeros(1, dtype=torch.bool,
+                                                                                    device=self.device))
+        s = code.s[0].detach()
+        self._styles.store(key, s)
+        return s
+
+    # ----------------------------------------------------------------------- feature helpers
+
+    @staticmethod
+    def features_of(positions: np.ndarray) -> np.ndarray:
+        """Canonical joint positions (T, 22, 3) at 20 fps -> raw features (T - 1, 263)."""
+        positions = np.asarray(positions, dtype=np.float64)
+        if positions.ndim != 3 or positions.shape[1:] != (NUM_JOINTS, 3) or len(positions) < 2:
+            raise DataError(f"motion must be joint positions (T >= 2, 22, 3), got shape {positions.shape}")
+        if not np.isfinite(positions).all():
+            raise DataError("motion contains NaN or infinite values")
+        return F.extract_features(positions).astype(np.float32)
+
+    def normalize(self, feats: np.ndarray | torch.Tensor) -> torch.Tensor:
+        x = torch.as_tensor(np.asarray(feats, np.float32), device=self.device)
+        return (x - self.mean) / self.std
+
+    def denormalize(self, x: torch.Tensor) -> np.ndarray:
+        return (x * self.std + self.mean).detach().cpu().numpy()
+
+    # --------------------------------------------------------------------------- stylising
+
+    def windows(self, n: int) -> list[tuple[int, int]]:
+        """(start, stop) rows of the overlapping windows covering n rows (the last one may be short)."""
+        c, o = self.config.chunk, self.config.overlap
+        if n <= c:
+            return [(0, n)]
+        starts = list(range(0, n - c, c - o)) + [n - c]
+        return [(s, s + c) for s in sorted(set(starts))]
+
+    @torch.no_grad()
+    def stylize_windows(self, windows: list[np.ndarray], styles: list[torch.Tensor], betas: list[np.ndarray],
+                        alphas: list[float]) -> list[np.ndarray]:
+        """Raw feature windows (W_i, 263) -> stylised raw windows, all in one forward pass.
+
+        Every window is edge-padded to the same width (``chunk``, or the longest window rounded up
+        to a multiple of 4 if longer) and cropped back, so a window's result never depends on what
+        else is in the batch (batched equals unbatched; replays are exact).
+        """
+        if not windows:
+            return []
+        if not (len(windows) == len(styles) == len(betas) == len(alphas)):
+            raise ConfigError("stylize_windows needs one style, beta and alpha per window")
+        down = self.model.cfg.downsample
+        width = max(self.config.chunk, max(len(w) for w in windows))
+        width = -(-width // down) * down
+        batch = np.stack([np.pad(np.asarray(w, np.float32), ((0, width - len(w)), (0, 0)), mode="edge")
+                          for w in windows])  # (B, W, 263)
+        x = self.normalize(batch)
+        s = torch.stack([st.to(self.device) for st in styles])  # (B, S)
+        beta = torch.as_tensor(np.stack(betas).astype(np.float32), device=self.device)  # (B, 6)
+        alpha = torch.as_tensor(np.asarray(alphas, np.float32), device=self.device)[:, None, None]  # (B, 1, 1)
+        out = self.model.stylize(x, s, beta, alpha)[0]  # (B, W, 263)
+        raw = self.denormalize(out)
+        return [raw[i, : len(w)] for i, w in enumerate(windows)]
+
+    def check_alpha(self, alpha: float | None) -> float:
+        a = self.config.default_alpha if alpha is None else float(alpha)
+        if not np.isfinite(a) or not 0.0 <= a <= self.config.max_alpha:
+            raise ConfigError(f"alpha must be in [0, {self.config.max_alpha}], got {alpha}")
+        return a
+
+    def stylize_features(self, feats: np.ndarray, style: torch.Tensor, body: Body, alpha: float) -> np.ndarray:
+        """Raw content features (N, 263), any N -> stylised raw features (N, 263), windows cross-faded."""
+        n = len(feats)
+        spans = self.windows(n)
+        outs = self.stylize_windows([feats[a:b] for a, b in spans], [style] * len(spans),
+                                    [body.beta] * len(spans), [alpha] * len(spans))
+        acc = np.zeros((n, F.FEATURE_DIM), np.float64)
+        weight = np.zeros((n, 1), np.float64)
+        o = self.config.overlap
+        for (a, b), out in zip(spans, outs, strict=True):
+            w = np.ones(b - a)
+            if a > 0 and o:
+                w[:o] = np.linspace(0.0, 1.0, o + 2)[1:-1]
+            if b < n and o:
+                w[-o:] = np.minimum(w[-o:], np.linspace(1.0, 0.0, o + 2)[1:-1])
+            acc[a:b] += out * w[:, None]
+            weight[a:b] += w[:, None]
+        return (acc / weight).astype(np.float32)
+
+    def finish(self, feats: np.ndarray, body: Body, alpha: float) -> Stylized:
+        """Raw features on the target body -> joints with exact bone lengths, on the floor, + rotations.
+
+        The joints returned are FK of the rotations on the fitted rest, so the two always agree (the
+        branch joints are made rigid, as in every training clip)."""
+        from morphostyle.motion.kinematics import forward_kinematics
+        from morphostyle.motion.retarget import replay_directions
+
+        pos = F.recover_all_frames(feats)  # (T, 22, 3)
+        pos = replay_directions(pos, body.skeleton.bone_lengths, pos[:, 0])
+        rest = fit_branch_rest(pos, body.skeleton)
+        rot = inverse_kinematics(pos, rest)  # (T, 22, 4)
+        root = pos[:, 0].copy()
+        root[:, 1] -= pos[..., 1].min()
+        joints, _ = forward_kinematics(rot, root, rest.offsets, rest.parents)
+        joints[..., 1] -= joints[..., 1].min()
+        return Stylized(joints, rot, rest, feats, body, alpha)
+
+    def stylize(self, content: np.ndarray, style: str | np.ndarray, body: str | np.ndarray | Body = "neutral",
+                alpha: float | None = None, caption: str | None = None) -> Stylized:
+        """Content joint positions (T, 22, 3) at 20 fps + style + body + alpha -> ``Stylized``."""
+        a = self.check_alpha(alpha)
+        b = self.body(body)
+        code = self.style_code(style, caption)
+        feats = self.features_of(content)
+        return self.finish(self.stylize_features(feats, code, b, a), b, a)
+
+    def cache_stats(self) -> dict[str, int]:
+        return {"style_hits": self._styles.hits, "style_misses": self._styles.misses,
+                "body_hits": self._bodies.hits, "body_misses": self._bodies.misses}

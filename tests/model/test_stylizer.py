@@ -1,0 +1,99 @@
+"""Stylizer (inference API) on an untrained generator of the shipped interface: windows, one
+forward pass for many requests, alpha = 0 is the plain reconstruction, continuity, exact bones."""
+
+import numpy as np
+import pytest
+import torch
+
+from morphostyle.errors import ConfigError, DataError
+from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
+from morphostyle.motion.kinematics import forward_kinematics
+from morphostyle.motion.skeleton import bone_lengths_of
+
+
+@pytest.fixture(scope="module")
+def st():
+    torch.set_num_threads(1)
+    return Stylizer.untrained(seed=0)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """A long synthetic walk on the canonical skeleton (400 frames)."""
+    from tests_helpers import synthetic_walk
+
+    return synthetic_walk(400)
+
+
+def test_windows_cover_every_row_with_the_configured_overlap(st):
+    for n in (5, 196, 197, 400, 1000):
+        spans = st.windows(n)
+        covered = np.zeros(n, int)
+        for a, b in spans:
+            assert b - a <= st.config.chunk
+            covered[a:b] += 1
+        assert (covered >= 1).all() and spans[0][0] == 0 and spans[-1][1] == n
+        for (_a0, b0), (a1, _) in zip(spans[:-1], spans[1:], strict=True):
+            assert b0 - a1 >= st.config.overlap
+
+
+def test_alpha_zero_is_the_plain_reconstruction(st, walk):
+    feats = st.features_of(walk[:197])  # (196, 263)
+    beta = st.body("tall").beta
+    out = st.stylize_windows([feats], [st.style_code("proud")], [beta], [0.0])[0]
+    plain = st.model.reconstruct(st.normalize(feats)[None], torch.tensor(beta, dtype=torch.float32)[None])
+    assert np.array_equal(out, st.denormalize(plain)[0])
+
+
+def test_batched_equals_unbatched(st, walk):
+    feats = st.features_of(walk)
+    wins = [feats[0:196], feats[100:296], feats[200:296]]
+    styles = [st.style_code(s) for s in ("elderly", "proud", "exhausted")]
+    betas = [st.body(b).beta for b in ("child", "tall", "neutral")]
+    alphas = [0.5, 1.0, 1.5]
+    together = st.stylize_windows(wins, styles, betas, alphas)
+    for i in range(3):
+        alone = st.stylize_windows([wins[i]], [styles[i]], [betas[i]], [alphas[i]])[0]
+        assert np.allclose(together[i], alone, atol=1e-5)
+
+
+def test_long_clip_is_continuous_with_exact_bones_and_rotations(st, walk):
+    out = st.stylize(walk, "elderly", "child", 1.0)
+    assert out.joints.shape == walk.shape and np.isfinite(out.joints).all()
+    assert np.abs(bone_lengths_of(out.joints) - out.body.skeleton.bone_lengths).max() < 1e-9
+    assert abs(out.joints[..., 1].min()) < 1e-12
+    steps = np.linalg.norm(np.diff(out.joints[:, 0, [0, 2]], axis=0), axis=-1)
+    boundaries = [a for a, _ in st.windows(len(walk) - 1)[1:]]
+    inside = np.delete(steps, boundaries)
+    assert steps[boundaries].max() <= inside.max() + 1e-9
+    pos, _ = forward_kinematics(out.rotations, out.joints[:, 0], out.rest.offsets, out.rest.parents)
+    assert np.abs(pos - out.joints).max() < 1e-6
+
+
+def test_style_codes_are_cached_per_reference_and_caption(st, walk):
+    before = st.cache_stats()["style_misses"]
+    a = st.style_code(walk[:120])
+    b = st.style_code(walk[:120])
+    assert torch.equal(a, b) and st.cache_stats()["style_misses"] == before + 1
+    st.style_code(walk[:121])
+    assert st.cache_stats()["style_misses"] == before + 2
+
+
+def test_bad_arguments_give_clear_errors(st, walk):
+    with pytest.raises(ConfigError, match="unknown style preset"):
+        st.stylize(walk, "sassy")
+    with pytest.raises(ConfigError, match="alpha"):
+        st.stylize(walk, "proud", alpha=3.0)
+    with pytest.raises(DataError, match="joint positions"):
+        st.stylize(walk[:, :10], "proud")
+    bad = walk.copy()
+    bad[3, 4, 1] = np.nan
+    with pytest.raises(DataError, match="NaN"):
+        st.stylize(bad, "proud")
+    with pytest.raises(ConfigError, match="multiples"):
+        Stylizer.untrained(config=StylizerConfig(chunk=50))
+
+
+def test_text_bodies_resolve_through_s2fm(st):
+    body = st.body("a 190 cm tall heavy man")
+    assert body.skeleton.bone_lengths.sum() > st.body("neutral").skeleton.bone_lengths.sum()

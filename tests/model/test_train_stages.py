@@ -1,0 +1,243 @@
+"""Every training stage on a handful of real clips with a tiny configuration: the loss decreases,
+a resumed run continues bit-exactly, the same seed gives the same weights, style training leaves the
+frozen networks bit-identical, and the style pairs follow the stated rule (x* = x_c when styles match)."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from morphostyle.model.checkpoint import read_checkpoint
+from morphostyle.model.config import (
+    AlignmentConfig,
+    BackboneConfig,
+    ConvClassifierConfig,
+    FusionConfig,
+    MPSMConfig,
+    RoutingConfig,
+    StyleEncoderConfig,
+    TransformerClassifierConfig,
+    get_config,
+)
+from morphostyle.model.train.common import TrainSettings
+
+TINY = replace(
+    get_config("small"), name="tiny",
+    backbone=BackboneConfig(width=32, depth=1),
+    style_encoder=StyleEncoderConfig(channels=(16, 16, 16), mlp_hidden=16, style_dim=16),
+    routing=RoutingConfig(k=4, hidden=8, joint_dim=8), fusion=FusionConfig(hidden=16),
+    mpsm=MPSMConfig(rank=4, gate_channels=(16, 8)),
+    alignment=AlignmentConfig(movement_channels=16, gru_hidden=16, embed_dim=16, text_hidden=16),
+    style_clf_a=TransformerClassifierConfig(d_model=16, layers=1, heads=2, ff=32),
+    style_clf_b=ConvClassifierConfig(channels=(16, 16, 16)),
+    content_clf=ConvClassifierConfig(channels=(16, 16, 16), seed=41),
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_data(shared_data, tmp_path_factory):
+    from morphostyle.model.train.data import PoolConfig, build_pair_pool
+    from morphostyle.motion.data.dataset import build_cache
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("train")
+    build_cache(shared_data, root / "clips", jobs=1, limit_per_dataset=3, progress=False)
+    build_pair_pool(root / "clips", root / "pairs", PoolConfig(bodies=1), progress=False)
+    return root
+
+
+def settings(root, stage, name, **kw):
+    base = dict(stage=stage, config="small", out=str(root / name), steps=8, batch=8, window=32, lr=3e-3, warmup=1,
+                val_every=1000, save_every=1000, log_every=1, cache=str(root / "clips"), pairs=str(root / "pairs"),
+                progress=False)
+    base.update(kw)
+    return TrainSettings(**base)
+
+
+def losses(run_dir, key="loss"):
+    return [r[key] for r in map(json.loads, (run_dir / "log.jsonl").read_text().splitlines()) if key in r]
+
+
+def state(path):
+    return read_checkpoint(path).state
+
+
+def same(a, b):
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.fixture(scope="module")
+def backbone_run(tiny_data):
+    from morphostyle.model.train.backbone import train_backbone
+
+    s = settings(tiny_data, "backbone", "bb", steps=30)
+    train_backbone(s, model_config=TINY)
+    return s.run_dir
+
+
+def test_backbone_loss_decreases(tiny_data, backbone_run):
+    from morphostyle.model.checkpoint import load_module
+    from morphostyle.model.train.backbone import build_backbone, evaluate_backbone
+    from morphostyle.model.train.data import PairPool, WindowData, load_clips
+    from morphostyle.motion.data.dataset import ClipCache
+
+    assert len(losses(backbone_run)) == 30
+    cache = ClipCache(tiny_data / "clips")
+    data = WindowData(load_clips(cache, PairPool(tiny_data / "pairs"), cache.split("train")), *cache.stats())
+    untrained = build_backbone(TINY)
+    untrained.set_normalization(torch.from_numpy(data.mean), torch.from_numpy(data.std))
+    trained, _ = load_module(backbone_run / "backbone.safetensors", "backbone")
+    cpu = torch.device("cpu")
+    before, after = evaluate_backbone(untrained, data, cpu), evaluate_backbone(trained, data, cpu)
+    assert after["rec_l1"] < 0.95 * before["rec_l1"]
+    ck = read_checkpoint(backbone_run / "backbone.safetensors")
+    assert ck.config.name == "tiny" and "mpjpe_root_mm" in ck.metrics["val"] and ck.data_fingerprint
+
+
+def test_backbone_resume_is_bit_exact_and_seeded_runs_are_identical(tiny_data):
+    from morphostyle.model.train.backbone import train_backbone
+
+    full = settings(tiny_data, "backbone", "full")
+    train_backbone(full, model_config=TINY)
+    again = settings(tiny_data, "backbone", "again")
+    train_backbone(again, model_config=TINY)
+    assert same(state(full.run_dir / "backbone.safetensors"), state(again.run_dir / "backbone.safetensors"))
+    cut = settings(tiny_data, "backbone", "cut", stop_after=3)
+    assert train_backbone(cut, model_config=TINY) == {"stopped_at": 3}
+    assert not (cut.run_dir / "backbone.safetensors").exists()
+    train_backbone(replace(cut, stop_after=0), resume=True, model_config=TINY)
+    assert same(state(full.run_dir / "backbone.safetensors"), state(cut.run_dir / "backbone.safetensors"))
+    assert losses(full.run_dir) == losses(cut.run_dir)
+    other = settings(tiny_data, "backbone", "other", seed=1)
+    train_backbone(other, model_config=TINY)
+    assert not same(state(full.run_dir / "backbone.safetensors"), state(other.run_dir / "backbone.safetensors"))
+
+
+@pytest.fixture(scope="module")
+def aux_run(tiny_data):
+    from morphostyle.model.train.aux import train_aux
+
+    s = settings(tiny_data, "aux", "aux", steps=25)
+    metrics = train_aux(s, model_config=TINY)
+    return s.run_dir, metrics
+
+
+def test_aux_models_train_and_report(aux_run):
+    run_dir, metrics = aux_run
+    for kind in ("alignment", "style_classifier_a", "style_classifier_b", "content_classifier"):
+        ls = losses(run_dir / kind)
+        assert len(ls) == 25 and np.mean(ls[-5:]) < np.mean(ls[:5]), kind
+        assert (run_dir / f"{kind}.safetensors").is_file()
+    assert 0.0 <= metrics["style_classifier_b"]["test"]["accuracy"] <= 1.0
+    assert set(metrics["alignment"]["test"]) >= {"R@1", "R@3"}
+
+
+def test_aux_resume_is_bit_exact(tiny_data, aux_run):
+    from morphostyle.model.train.aux import train_aux
+
+    run_dir, _ = aux_run
+    cut = settings(tiny_data, "aux", "aux_cut", steps=25, stop_after=10)
+    train_aux(cut, kinds=("style_classifier_b",), model_config=TINY)
+    train_aux(replace(cut, stop_after=0), resume=True, kinds=("style_classifier_b",), model_config=TINY)
+    name = "style_classifier_b.safetensors"
+    assert same(state(run_dir / name), state(cut.run_dir / name))
+
+
+@pytest.fixture(scope="module")
+def weights_dir(tiny_data, backbone_run, aux_run):
+    w = tiny_data / "weights"
+    w.mkdir(exist_ok=True)
+    (w / "backbone.safetensors").write_bytes((backbone_run / "backbone.safetensors").read_bytes())
+    for kind in ("alignment", "style_classifier_a", "style_classifier_b", "content_classifier"):
+        (w / f"{kind}.safetensors").write_bytes((aux_run[0] / f"{kind}.safetensors").read_bytes())
+    return w
+
+
+def style_setup(tiny_data, weights_dir):
+    from morphostyle.model.train.data import PairPool, WindowData, caption_embeddings, load_clips
+    from morphostyle.model.train.style import StylePairs, load_frozen, shared_captions
+    from morphostyle.motion.data.dataset import ClipCache
+
+    cache, pool = ClipCache(tiny_data / "clips"), PairPool(tiny_data / "pairs")
+    data = {"train": WindowData(load_clips(cache, pool, cache.split("train")), *cache.stats())}
+    caps = shared_captions(data)
+    emb = torch.from_numpy(caption_embeddings(caps))
+    model, clf_a, content = load_frozen(weights_dir, TINY, torch.device("cpu"))
+    return StylePairs(data["train"]), emb, model, clf_a, content
+
+
+def test_style_pairs_follow_the_rule(tiny_data, weights_dir):
+    from morphostyle.model.train.data import step_rng
+
+    pairs, *_ = style_setup(tiny_data, weights_dir)
+    b = pairs.sample(step_rng(0, 0), 16, 32)
+    assert b["x_c"].shape == (16, 32, 263) and b["x_s"].shape == (16, 32, 263)
+    unlabelled = b["content_label"] < 0
+    assert unlabelled.sum() == 8 and not b["has_target"][unlabelled].any()  # CMU half: no x*
+    d = pairs.data
+    style_names = [c.clip["style"] for c in d.clips]
+    for i_c in pairs.bandai:
+        y = d.style[i_c]
+        assert pairs.target_clip(int(i_c), int(y), step_rng(0, 1)) == i_c  # same style -> x_c itself
+        for j, name in enumerate(style_names):
+            if name and d.clips[j].clip["content"] == d.clips[i_c].clip["content"] and j != i_c:
+                assert pairs.match(int(i_c), j).shape == (len(d.clips[i_c].features),)
+
+
+def test_style_step_leaves_frozen_networks_bit_identical(tiny_data, weights_dir):
+    from morphostyle.model.nets.generator import StyleTrainer
+    from morphostyle.model.train.data import step_rng
+    from morphostyle.model.train.style import to_batch
+
+    pairs, emb, model, clf_a, content = style_setup(tiny_data, weights_dir)
+    frozen = {n: {k: v.clone() for k, v in m.state_dict().items()}
+              for n, m in {"backbone": model.backbone, "alignment": model.alignment, "a": clf_a, "c": content}.items()}
+    style_before = {k: v.clone() for k, v in model.style.state_dict().items()}
+    trainer = StyleTrainer(model, clf_a, content, total_steps=4)
+    for step in range(2):
+        trainer.step(to_batch(pairs.sample(step_rng(0, step), 8, 32), emb, torch.device("cpu")))
+    mods = {"backbone": model.backbone, "alignment": model.alignment, "a": clf_a, "c": content}
+    for n, m in mods.items():
+        assert same(frozen[n], m.state_dict()), n
+    assert not same(style_before, model.style.state_dict())
+
+
+def test_style_stage_trains_resumes_and_writes_presets(tiny_data, weights_dir):
+    from safetensors.numpy import load_file
+
+    from morphostyle.model.train.style import train_style
+
+    s = settings(tiny_data, "style", "style", steps=12, weights=str(weights_dir), lr=2e-3)
+    train_style(s, model_config=TINY)
+    ls = losses(s.run_dir, "total")
+    assert len(ls) == 12 and np.mean(ls[-4:]) < np.mean(ls[:4])
+    # --lr reaches the optimiser (it once was ignored by this stage): the logged rates peak at it
+    lrs = losses(s.run_dir, "lr")
+    assert TINY.style_optim.lr != 2e-3 and max(lrs) == pytest.approx(2e-3, rel=0.05)
+    presets = load_file(str(s.run_dir / "presets.safetensors"))
+    assert presets["__mean__"].shape == (263,) and presets["active"].shape == (16,)
+    cut = replace(s, out=str(tiny_data / "style_cut"), stop_after=5)
+    train_style(cut, model_config=TINY)
+    train_style(replace(cut, stop_after=0), resume=True, model_config=TINY)
+    assert same(state(s.run_dir / "style.safetensors"), state(cut.run_dir / "style.safetensors"))
+
+
+def test_the_paper_configuration_trains_too(tiny_data):
+    """The `paper` sizes (width 512, ...) go through the same trainers: two backbone steps and two
+    alignment steps on CPU with finite, logged losses and a checkpoint that loads."""
+    from morphostyle.model.checkpoint import load_module
+    from morphostyle.model.train.aux import train_aux
+    from morphostyle.model.train.backbone import train_backbone
+
+    paper = get_config("paper")
+    s = settings(tiny_data, "backbone", "paper-backbone", config="paper", steps=2, batch=2, window=16)
+    train_backbone(s, model_config=paper)
+    got = losses(tiny_data / "paper-backbone")
+    assert len(got) == 2 and all(np.isfinite(got))
+    module, ck = load_module(tiny_data / "paper-backbone" / "backbone.safetensors", "backbone", paper)
+    assert ck.config.backbone.width == 512
+    a = settings(tiny_data, "aux", "paper-aux", config="paper", steps=2, batch=2, window=16)
+    train_aux(a, kinds=("alignment",), model_config=paper)
+    assert (tiny_data / "paper-aux" / "alignment.safetensors").is_file()

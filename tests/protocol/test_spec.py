@@ -1,0 +1,178 @@
+"""SPEC.md and the protocol code agree: version, header, message types and fields, structs, limits, codes.
+
+The tables of ``protocol/SPEC.md`` are parsed and compared with the registries of
+``morphostyle.protocol`` (field names, types, defaults, directions, stream rules), so that neither
+can change without the other. Also checks the package's import boundary (DESIGN.md section 6).
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib.resources
+import re
+from pathlib import Path
+
+import pytest
+
+from morphostyle.protocol import constants as C
+from morphostyle.protocol.codec import HEADER_OPTIONAL, HEADER_REQUIRED
+from morphostyle.protocol.errors import CODEC_CODES, ErrorCode
+from morphostyle.protocol.limits import CEILINGS, DEFAULT_LIMITS
+from morphostyle.protocol.messages import MESSAGE_TYPES, STRUCT_TYPES, Message, _specs_of
+from morphostyle.protocol.version import PROTOCOL_VERSION
+
+PROTOCOL_DIR = Path(__file__).resolve().parents[2] / "protocol"
+SPEC_TEXT = (PROTOCOL_DIR / "SPEC.md").read_text(encoding="utf-8")
+DIRECTION_WORDS = {"client → server": "c2s", "server → client": "s2c", "both ways": "both"}
+
+
+def _cells(line: str) -> list[str]:
+    return [c.strip().replace("`", "") for c in line.strip().strip("|").split("|")]
+
+
+def _parse_spec(text: str) -> dict[tuple[str, str], dict]:
+    """Sections keyed by (kind, name): their table rows and, for messages, direction and stream rule."""
+    sections: dict[tuple[str, str], dict] = {}
+    current: dict | None = None
+    in_table = False
+    for line in text.splitlines():
+        if line.startswith("#"):
+            in_table = False
+            current = None
+            if m := re.match(r"^### `(\w+)`$", line):
+                current = sections.setdefault(("message", m.group(1)), {"rows": []})
+            elif m := re.match(r"^### Struct `(\w+)`$", line):
+                current = sections.setdefault(("struct", m.group(1)), {"rows": []})
+            elif m := re.match(r"^## \d+\. (Header|Limits|Error codes)$", line):
+                current = sections.setdefault(("section", m.group(1)), {"rows": []})
+            continue
+        if current is None:
+            continue
+        if m := re.match(r"^\*(.+); stream id: (\w+)\*$", line):
+            current["direction"] = DIRECTION_WORDS[m.group(1)]
+            current["stream"] = m.group(2)
+        if line.startswith("|") and not current.get("table_done"):
+            if not in_table:
+                in_table = True  # the header row
+                continue
+            if re.match(r"^\|[-| ]+\|$", line):
+                continue
+            current["rows"].append(_cells(line))
+        elif in_table:
+            in_table = False
+            current["table_done"] = True
+    return sections
+
+
+SPEC = _parse_spec(SPEC_TEXT)
+
+
+def _default_text(required: bool, default: object) -> str:
+    if required:
+        return "required"
+    if default is None:
+        return "absent"
+    if isinstance(default, bool):
+        return "true" if default else "false"
+    if isinstance(default, str):
+        return f'"{default}"'
+    if isinstance(default, tuple):
+        return "[" + ", ".join(map(str, default)) + "]"
+    return repr(default)
+
+
+def _code_rows(cls: type) -> list[list[str]]:
+    return [[name, s.describe(), _default_text(req, default)] for name, s, req, default in _specs_of(cls)[1]]
+
+
+def test_version_line_matches_code():
+    m = re.search(r"^Protocol version: \*\*(\d+\.\d+)\*\*$", SPEC_TEXT, re.M)
+    assert m is not None, "SPEC.md lost its version line"
+    assert m.group(1) == PROTOCOL_VERSION
+
+
+def test_spec_is_shipped_as_package_data():
+    shipped = importlib.resources.files("morphostyle.protocol") / "SPEC.md"
+    assert shipped.read_text(encoding="utf-8") == SPEC_TEXT
+
+
+def test_every_message_type_is_specified_and_nothing_else():
+    in_spec = [name for kind, name in SPEC if kind == "message"]
+    assert in_spec == list(MESSAGE_TYPES), "SPEC.md section 5 and MESSAGE_TYPES differ (names or order)"
+
+
+@pytest.mark.parametrize("mtype", list(MESSAGE_TYPES))
+def test_message_fields_match(mtype):
+    sec = SPEC[("message", mtype)]
+    cls = MESSAGE_TYPES[mtype]
+    assert sec.get("direction") == cls.DIRECTION, f"{mtype}: direction"
+    assert sec.get("stream") == cls.STREAM, f"{mtype}: stream id rule"
+    assert [r[:3] for r in sec["rows"]] == _code_rows(cls), f"{mtype}: field table differs from the code"
+
+
+@pytest.mark.parametrize("name", list(STRUCT_TYPES))
+def test_struct_fields_match(name):
+    sec = SPEC.get(("struct", name))
+    assert sec is not None, f"SPEC.md has no 'Struct `{name}`' section"
+    assert [r[:3] for r in sec["rows"]] == _code_rows(STRUCT_TYPES[name])
+
+
+def test_no_struct_in_spec_that_code_lacks():
+    assert {name for kind, name in SPEC if kind == "struct"} == set(STRUCT_TYPES)
+
+
+def test_header_table_matches_codec():
+    rows = SPEC[("section", "Header")]["rows"]
+    names = [r[0] for r in rows]
+    assert names == list(HEADER_REQUIRED + HEADER_OPTIONAL)
+    defaults = {r[0]: r[2] for r in rows}
+    assert all(defaults[k] == "required" for k in HEADER_REQUIRED)
+    assert all(defaults[k] == "absent" for k in HEADER_OPTIONAL)
+    types = {r[0]: r[1] for r in rows}
+    for name, s, _, _ in _specs_of(Message)[0]:
+        assert types[name] == s.describe(), name
+
+
+def test_limits_table_matches_code():
+    rows = SPEC[("section", "Limits")]["rows"]
+    assert [r[0] for r in rows] == list(DEFAULT_LIMITS.as_dict())
+    for name, default, ceiling, *_ in rows:
+        assert int(default) == getattr(DEFAULT_LIMITS, name), name
+        assert int(ceiling) == CEILINGS[name], name
+
+
+def test_error_code_table_matches_enum():
+    rows = SPEC[("section", "Error codes")]["rows"]
+    assert [r[0] for r in rows] == [c.value for c in ErrorCode]
+    for code, raised_by, *_ in rows:
+        assert raised_by == ("codec" if ErrorCode(code) in CODEC_CODES else "worker"), code
+
+
+def test_canonical_facts_in_spec_match_constants():
+    assert ", ".join(C.JOINT_NAMES) in " ".join(SPEC_TEXT.split())
+    assert ", ".join(map(str, C.PARENTS)) in SPEC_TEXT.replace("\n  ", " ")
+    assert f"**{C.FEATURE_DIM}**" in SPEC_TEXT and f"**{C.CHUNK_FRAMES}-frame**" in SPEC_TEXT
+
+
+def test_canonical_constants_agree_with_motion_core():
+    skeleton = pytest.importorskip("morphostyle.motion.skeleton")
+    assert tuple(skeleton.JOINT_NAMES) == C.JOINT_NAMES
+    assert tuple(skeleton.PARENTS) == C.PARENTS
+    assert skeleton.NUM_JOINTS == C.NUM_JOINTS
+
+
+def test_protocol_imports_nothing_of_morphostyle_but_errors():
+    for path in sorted(PROTOCOL_DIR.glob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                assert node.level == 0, f"{path.name}: relative import"
+                names = [node.module or ""]
+            for name in names:
+                if name.startswith("morphostyle"):
+                    assert name == "morphostyle.errors" or name.startswith("morphostyle.protocol"), (
+                        f"{path.name} imports {name}"
+                    )

@@ -1,0 +1,223 @@
+"""Runtime pipeline without sockets: source conversion and resampling, chunk and stream windows,
+continuity at chunk boundaries, split invariance, crossfaded parameter changes, heading, rest recovery."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from morphostyle.motion.kinematics import forward_kinematics
+from morphostyle.protocol.errors import ProtocolError
+from morphostyle.protocol.messages import Skeleton, Source, Style, Target, Window
+from morphostyle.runtime.banks import BodyBank, StyleBank
+from morphostyle.runtime.export import rest_offsets
+from morphostyle.runtime.pipeline import CHUNK, Params, StreamPipeline
+from morphostyle.runtime.source import Resampler, SourceConverter, rig_joint_names
+
+
+@pytest.fixture(scope="module")
+def st():
+    from morphostyle.model.infer.stylizer import Stylizer
+
+    torch.set_num_threads(1)
+    return Stylizer.untrained(seed=0)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    from tests_helpers import synthetic_walk
+
+    return synthetic_walk(560).astype(np.float32)  # 28 s at 20 fps
+
+
+def _params(st, style="proud", body="tall", alpha=0.5):
+    ref = StyleBank(st).resolve(Style(kind="preset", name=style))
+    bid, b = BodyBank(st).resolve(Target(kind="preset", name=body))
+    return Params(ref, bid, b, alpha)
+
+
+def run(st, pipe, positions, splits, changes=None):
+    """Feed positions in windows of the given sizes, run every job as the worker would; blocks."""
+    blocks, jobs, first = [], [], 0
+    changes = dict(changes or {})
+
+    def do(js):
+        for j in js:
+            pipe.prepare(j)
+            r = j.runs()
+            outs = st.stylize_windows([x[0] for x in r], [x[1].style.code() for x in r], [x[1].body.beta for x in r],
+                                      [x[1].alpha for x in r])
+            b = pipe.complete(j, outs)
+            jobs.append(j)
+            if b is not None:
+                blocks.append(b)
+
+    sizes = iter(splits)
+    while first < len(positions):
+        n = next(sizes)
+        if first in changes:
+            changes.pop(first)(pipe)
+        w = Window(stream="s", first_frame=first, positions=positions[first : first + n])
+        pipe.check(w)
+        do(pipe.feed(w, 0.0))
+        first += w.num_frames
+    do(pipe.flush(0.0))
+    return blocks, jobs
+
+
+def cat(blocks, name):
+    return np.concatenate([getattr(b, name) for b in blocks])
+
+
+def test_resampler_is_split_invariant_and_maps_source_frames():
+    x = np.random.default_rng(0).normal(size=(95, 22, 3))
+    whole = Resampler(30.0).push(x)
+    r = Resampler(30.0)
+    parts = np.concatenate([r.push(x[a:b]) for a, b in ((0, 1), (1, 8), (8, 50), (50, 95))])
+    assert np.array_equal(whole, parts) and len(whole) == int(94 / 30 * 20) + 1
+    assert np.allclose(whole[2], x[3]) and np.allclose(whole[1], 0.5 * (x[1] + x[2]))
+    assert list(r.source_frame(np.arange(4))) == [0, 2, 3, 5]
+
+
+def test_named_and_declared_rigs_map_and_unknown_rigs_are_refused(shared_data):
+    from morphostyle.motion.bvh import read_bvh
+
+    bvh = read_bvh(f"{shared_data}/bandai-namco/dataset-2/data.zip::data/dataset-2_walk_normal_001.bvh")
+    glob, _ = bvh.global_positions()
+    sk = Skeleton(joint_names=bvh.names, parents=bvh.parents, offsets=bvh.offsets.astype(np.float32))
+    declared = SourceConverter(Source(kind="declared", skeleton=sk))
+    a = declared.to_canonical(Window(stream="s", first_frame=0, positions=glob[:5].astype(np.float32)))
+    names = rig_joint_names("bandai")
+    named = SourceConverter(Source(kind="rig", name="bandai"))
+    pick = glob[:5, [bvh.names.index(n) for n in names]].astype(np.float32)
+    b = named.to_canonical(Window(stream="s", first_frame=0, positions=pick))
+    assert a.shape == b.shape == (5, 22, 3) and np.allclose(a, b, atol=1e-5)
+    with pytest.raises(ProtocolError, match="unknown_rig"):
+        SourceConverter(Source(kind="rig", name="not-a-rig"))
+    chain = Skeleton(joint_names=("a", "b", "c"), parents=(-1, 0, 1), offsets=np.ones((3, 3), np.float32))
+    with pytest.raises(ProtocolError, match="unknown_rig"):
+        SourceConverter(Source(kind="declared", skeleton=chain))
+    with pytest.raises(ProtocolError, match="input_mismatch"):
+        declared.check(Window(stream="s", first_frame=0, positions=glob[:2, :5].astype(np.float32)))
+
+
+def test_chunk_mode_windows_are_196_rows_and_continuous_at_every_boundary(st, walk):
+    pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st))
+    blocks, jobs = run(st, pipe, walk, [7] * 200)
+    assert all(j.stop - j.start == CHUNK for j in jobs[:-1]) and jobs[-1].final
+    idx = cat(blocks, "frame_index")
+    assert np.array_equal(idx, np.arange(len(walk)))  # every frame once, in order, the last one too
+    root = cat(blocks, "root")
+    steps = np.linalg.norm(np.diff(root, axis=0), axis=-1)
+    bounds = np.cumsum([len(b.frame_index) for b in blocks])[:-1] - 1  # step from a block's last frame
+    assert len(bounds) >= 3
+    assert steps[bounds].max() <= np.delete(steps, bounds).max()
+    # positions are FK of the rotations on one rest skeleton, which the client recovers exactly
+    pos, rot = cat(blocks, "positions"), cat(blocks, "rotations")
+    off = rest_offsets(pos, rot)
+    fk, _ = forward_kinematics(rot.astype(np.float64), pos[:, 0].astype(np.float64), off, pipe.converter.parents)
+    assert np.abs(fk - pos).max() < 1e-4
+    assert abs(np.linalg.norm(off, axis=-1)[1:] - _params(st).body.skeleton.bone_lengths[1:]).max() < 1e-4
+
+
+def test_output_does_not_depend_on_how_the_input_is_split(st, walk):
+    outs = []
+    for splits in ([1] * 600, [30] * 30, [560]):
+        pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st))
+        outs.append(cat(run(st, pipe, walk, splits)[0], "positions"))
+    assert np.allclose(outs[0], outs[1], atol=1e-5) and np.allclose(outs[0], outs[2], atol=1e-5)
+
+
+def test_stream_mode_latency_and_continuity(st, walk):
+    pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode="stream",
+                          hop=20, lookahead=8)
+    assert pipe.latency_frames == 28
+    blocks, jobs = run(st, pipe, walk[:200], [5] * 40)
+    for j in jobs[:-1]:  # each job is planned once its lookahead has arrived, and no earlier
+        assert j.stop == j.emit_to + 8 and j.stop - j.start <= CHUNK
+    assert np.array_equal(cat(blocks, "frame_index"), np.arange(200))
+    root = cat(blocks, "root")
+    steps = np.linalg.norm(np.diff(root, axis=0), axis=-1)
+    assert steps.max() < 0.2
+
+
+def test_heading_and_positions_follow_the_input_through_an_identity_model(st, walk):
+    """With the model replaced by the identity (outputs = content features) the stream reproduces its
+    input: the root path, and a heading that turns with the body's facing."""
+    pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st, body="neutral"))
+    blocks = []
+    for i in range(0, 400, 40):
+        w = Window(stream="s", first_frame=i, positions=walk[i : i + 40])
+        pipe.check(w)
+        for j in pipe.feed(w, 0.0) + (pipe.flush(0.0) if i + 40 >= 400 else []):
+            pipe.prepare(j)
+            blocks.append(pipe.complete(j, [np.asarray(j.feats, np.float64)] * len(j.runs())))
+    pos, heading = cat(blocks, "positions"), cat(blocks, "heading")
+    truth = walk[:400].astype(np.float64)
+    travel = np.linalg.norm(truth[-1, 0, [0, 2]] - truth[0, 0, [0, 2]])
+    got = np.linalg.norm(pos[-1, 0, [0, 2]] - pos[0, 0, [0, 2]])
+    assert abs(got - travel) / travel < 0.1  # same distance covered (up to the uniform skeleton's scaling)
+    across = (pos[:, 1] - pos[:, 2]) + (pos[:, 16] - pos[:, 17])  # right-to-left vector
+    fwd = np.cross(across, np.array([0.0, 1.0, 0.0]))  # left x up = forward
+    body = np.unwrap(np.arctan2(fwd[:, 0], fwd[:, 2]))
+    err = np.angle(np.exp(1j * (body - heading)))
+    assert np.unwrap(heading)[-1] - np.unwrap(heading)[0] > 2.0  # the walk turns by 0.2 rad/s for 20 s
+    assert np.abs(err - np.median(err)).max() < 0.3 and abs(np.median(err)) < 0.3
+
+
+def test_set_style_applies_from_the_next_window_and_crossfades(st, walk):
+    base = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st))
+    plain = cat(run(st, base, walk, [20] * 30)[0], "positions")
+    new_style = StyleBank(st).resolve(Style(kind="preset", name="elderly"))
+    effective = []
+
+    def change(p):
+        effective.append(p.change(style=new_style, crossfade=40))
+
+    pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st))
+    blocks, jobs = run(st, pipe, walk, [20] * 30, changes={200: change})
+    out = cat(blocks, "positions")
+    eff = effective[0]
+    assert eff == CHUNK - 32  # 200 frames had arrived: window 0 was planned, window 1 (rows 164..360) is next
+    assert np.allclose(out[:eff], plain[:eff], atol=1e-5)  # nothing before the effective frame changes
+    assert np.abs(out[eff + 60 :] - plain[eff + 60 :]).max() > 1e-3  # the new style is in use after the fade
+    faded = [j for j in jobs if j.weights is not None]
+    assert faded and faded[0].start == eff
+    steps = np.linalg.norm(np.diff(cat(blocks, "root"), axis=0), axis=-1)
+    assert steps[eff - 1 : eff + 41].max() <= steps.max()
+
+
+def test_set_body_changes_bone_lengths_through_a_crossfade_and_set_alpha_zero_is_reconstruction(st, walk):
+    from morphostyle.motion.skeleton import bone_lengths_of
+
+    child = BodyBank(st).resolve(Target(kind="preset", name="child"))
+    pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st, body="tall"))
+    effective = []
+    blocks, _ = run(st, pipe, walk, [20] * 30, changes={200: lambda p: effective.append(
+        p.change(body=child, crossfade=30))})
+    lengths = bone_lengths_of(cat(blocks, "positions").astype(np.float64))  # (T, 22)
+    eff = effective[0]
+    tall = _params(st, body="tall").body.skeleton.bone_lengths
+    assert np.abs(lengths[:eff] - tall).max() < 1e-4
+    assert np.abs(lengths[eff + 31 :] - child[1].skeleton.bone_lengths).max() < 1e-4
+    mid = lengths[eff + 15, 4]  # the thigh half way through the fade lies between the two bodies
+    assert min(tall[4], child[1].skeleton.bone_lengths[4]) < mid < max(tall[4], child[1].skeleton.bone_lengths[4])
+
+    zero = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st, alpha=1.0))
+    a0 = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st, alpha=0.0))
+    changed = cat(run(st, zero, walk[:300], [30] * 10, changes={0: lambda p: p.change(alpha=0.0, crossfade=0)})[0],
+                  "positions")
+    assert np.allclose(changed, cat(run(st, a0, walk[:300], [30] * 10)[0], "positions"), atol=1e-5)
+
+
+def test_the_last_frame_goes_out_even_when_every_row_already_did(st, walk):
+    # stream mode without lookahead, 201 frames: the jobs emit rows 0..199, the flush sends frame 200 alone
+    pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode="stream",
+                          hop=10, lookahead=0)
+    blocks, jobs = run(st, pipe, walk[:201], [10] * 21)
+    assert jobs[-1].final and jobs[-1].start == jobs[-1].stop == 200
+    assert np.array_equal(cat(blocks, "frame_index"), np.arange(201)) and blocks[-1].final
+    root = cat(blocks, "root")
+    steps = np.linalg.norm(np.diff(root, axis=0), axis=-1)
+    assert steps[-1] <= 2 * steps[:-1].max()
