@@ -97,12 +97,12 @@ def qualities(beta: np.ndarray, measurements: dict[str, float] | None = None) ->
 
 def _median_height_cm(beta: np.ndarray) -> float:
     """Height of the same body with Anny's median height-for-age (the sampler's table)."""
-    from morphostyle.motion.body.presets import _HEIGHT_AGE_ANCHORS, _HEIGHT_BETA_PARAMS
+    from morphostyle.motion.body.presets import HEIGHT_AGE_ANCHORS, HEIGHT_BETA_PARAMS
     from morphostyle.motion.body.shape_model import measurements_for
 
-    a_tab, b_tab = _HEIGHT_BETA_PARAMS["male" if beta[0] < 0.5 else "female"]
-    a = np.interp(beta[1], _HEIGHT_AGE_ANCHORS, a_tab)
-    b = np.interp(beta[1], _HEIGHT_AGE_ANCHORS, b_tab)
+    a_tab, b_tab = HEIGHT_BETA_PARAMS["male" if beta[0] < 0.5 else "female"]
+    a = np.interp(beta[1], HEIGHT_AGE_ANCHORS, a_tab)
+    b = np.interp(beta[1], HEIGHT_AGE_ANCHORS, b_tab)
     ref = beta.copy()
     ref[4] = a / (a + b)
     return measurements_for(ref)["height"] * 100

@@ -139,8 +139,8 @@ def resolve_body(spec: str | np.ndarray | list[float] | dict[str, float]) -> np.
 # Anny's height-given-age Beta distributions (anny/data/shape_calibration/{boys,girls}.pth,
 # fitted by Anny's authors to WHO height-for-age data): Beta(alpha(age), beta(age)) with
 # alpha, beta linear in the anny age between these anchors and constant after the last one.
-_HEIGHT_AGE_ANCHORS = np.array([0.0, 0.05, 0.215, 0.415, 0.67])
-_HEIGHT_BETA_PARAMS = {
+HEIGHT_AGE_ANCHORS = np.array([0.0, 0.05, 0.215, 0.415, 0.67])
+HEIGHT_BETA_PARAMS = {
     "male": (np.array([21.5957, 51.9783, 22.1473, 13.4045, 16.4956]),
              np.array([58.6005, 57.36, 45.8586, 22.105, 25.6562])),
     "female": (np.array([29.5207, 66.282, 31.8161, 21.2642, 13.6839]),
@@ -178,9 +178,9 @@ class BetaSampler:
         age = years_to_age(years)
         height = np.empty(n)
         for key, mask in (("male", gender < 0.5), ("female", gender >= 0.5)):
-            a_tab, b_tab = _HEIGHT_BETA_PARAMS[key]
-            a = np.interp(age[mask], _HEIGHT_AGE_ANCHORS, a_tab)
-            b = np.interp(age[mask], _HEIGHT_AGE_ANCHORS, b_tab)
+            a_tab, b_tab = HEIGHT_BETA_PARAMS[key]
+            a = np.interp(age[mask], HEIGHT_AGE_ANCHORS, a_tab)
+            b = np.interp(age[mask], HEIGHT_AGE_ANCHORS, b_tab)
             height[mask] = rng.beta(a, b)
         beta = np.stack(
             [gender, age, rng.beta(*self.muscle_ab, size=n), rng.beta(*self.weight_ab, size=n), height,
