@@ -1,8 +1,10 @@
-"""morphostyle.protocol: the MorphoStyle wire protocol (``SPEC.md`` in this folder; DESIGN.md section 6).
+"""morphostyle.protocol: the MorphoStyle wire protocol (``SPEC.md`` in this folder).
 
-Messages are typed, validated dataclasses (``messages``); ``codec`` is the only place bytes become
-messages and back; ``session`` reads and writes recorded-session files. This package imports
-nothing of MorphoStyle but ``morphostyle.errors``.
+Messages are typed, validated dataclasses (``messages``, built on the field specs of ``fields``);
+``codec`` is the only place bytes become messages and back; ``session`` reads and writes
+recorded-session files; ``client`` is the Python client of a worker (blocking and asyncio; import it
+from ``morphostyle.protocol.client``, it needs pyzmq). This package imports nothing of MorphoStyle but
+the leaf modules ``morphostyle.errors``, ``morphostyle.canonical`` and ``morphostyle.paths``.
 """
 
 from morphostyle.protocol.codec import (

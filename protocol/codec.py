@@ -22,18 +22,9 @@ from typing import Any
 import msgpack
 
 from morphostyle.protocol.errors import ErrorCode, ProtocolError
+from morphostyle.protocol.fields import ID_RE, INT64_MAX, TS_MAX, DecodeContext, EncodeContext, specs_of
 from morphostyle.protocol.limits import DEFAULT_LIMITS, Limits
-from morphostyle.protocol.messages import (
-    _ID_RE,
-    INT64_MAX,
-    MESSAGE_TYPES,
-    TS_MAX,
-    DecodeContext,
-    EncodeContext,
-    Error,
-    Message,
-    _specs_of,
-)
+from morphostyle.protocol.messages import MESSAGE_TYPES, Error, Message
 from morphostyle.protocol.version import PROTOCOL_MAJOR, PROTOCOL_MINOR, accepts, parse_version
 
 E = ErrorCode
@@ -56,7 +47,7 @@ def _pairs(pairs: list[tuple[Any, Any]]) -> dict:
     return out
 
 
-def _view(frame: Any) -> memoryview:
+def frame_view(frame: Any) -> memoryview:
     """A flat byte view of one received frame (bytes, bytearray, memoryview or ``zmq.Frame``)."""
     if isinstance(frame, memoryview):
         mv = frame
@@ -117,7 +108,7 @@ def _best_effort(head: dict, key: str, limits: Limits) -> Any:
     value = head.get(key)
     if key == "seq":
         return value if type(value) is int and 0 <= value <= INT64_MAX else None
-    if type(value) is str and len(value) <= limits.max_name_len and _ID_RE.match(value):
+    if type(value) is str and len(value) <= limits.max_name_len and ID_RE.match(value):
         return value
     return None
 
@@ -129,7 +120,7 @@ def decode(frames: Sequence[Any], limits: Limits = DEFAULT_LIMITS, *,
     ``accept``: the message types this peer takes (e.g. ``CLIENT_TYPES`` on the worker); another
     known type raises ``unexpected_type``. Raises ``ProtocolError`` for anything else that is wrong.
     """
-    views = [_view(f) for f in frames]
+    views = [frame_view(f) for f in frames]
     _check_sizes(views, limits)
     head = _unpack(views[0], limits, "header")
     if type(head) is not dict:
@@ -172,10 +163,10 @@ def _decode_body(head: dict, views: list[memoryview], limits: Limits, accept: It
             raise ProtocolError(E.MISSING_FIELD, f"header: required field {key!r} missing")
     ctx = DecodeContext(limits, views[2:])
     given = {}
-    for name, s, _, default in _specs_of(cls)[0]:
+    for name, s, _, default in specs_of(cls)[0]:
         given[name] = s.from_wire(head.get(name, default), ctx, f"header.{name}")
     content = _unpack(views[1], limits, "content")
-    msg = cls._from_wire(content, ctx, mtype, given)
+    msg = cls.from_wire_content(content, ctx, mtype, given)
     for i, used in enumerate(ctx.used):
         if not used:
             raise ProtocolError(E.BAD_ARRAY, f"buffer {i} is not referenced by any array field")
@@ -196,14 +187,14 @@ def encode(msg: Message, limits: Limits | None = None) -> list[bytes | memoryvie
         value = getattr(msg, key)
         if value is not None:
             head[key] = value
-    content = msg._to_wire(ctx)
+    content = msg.to_wire_content(ctx)
     frames: list[bytes | memoryview] = [
         msgpack.packb(head, use_bin_type=True),
         msgpack.packb(content, use_bin_type=True),
         *ctx.buffers,
     ]
     if limits is not None:
-        _check_sizes([_view(f) for f in frames], limits)
+        _check_sizes([frame_view(f) for f in frames], limits)
     return frames
 
 
@@ -224,7 +215,7 @@ def decode_pub(frames: Sequence[Any], limits: Limits = DEFAULT_LIMITS) -> Messag
     if len(frames) < 1:
         raise ProtocolError(E.MALFORMED, "no topic frame")
     msg = decode(frames[1:], limits, accept=PUB_TYPES)
-    topic = bytes(_view(frames[0]))
+    topic = bytes(frame_view(frames[0]))
     if msg.stream is None or topic != pub_topic(msg.stream):
         raise ProtocolError(E.MALFORMED, f"topic {topic[:70]!r} does not match stream {msg.stream!r}",
                             msg.seq, stream=msg.stream)
@@ -256,11 +247,13 @@ class Sequencer:
         self.clock = clock
         self.next_seq = start
 
-    def stamp(self, msg: Message) -> Message:
-        """A copy of ``msg`` with the next seq and the current time (the body is not validated again)."""
-        ts = float(self.clock())
+    def stamp(self, msg: Message, ts: float | None = None) -> Message:
+        """A copy of ``msg`` with the next seq and the current time, or the send time ``ts`` when given
+        (e.g. a PUB copy keeps the time of the reply it copies); the body is not validated again."""
+        source = "clock() returned" if ts is None else "ts is"
+        ts = float(self.clock()) if ts is None else float(ts)
         if not 0.0 <= ts <= TS_MAX:  # also false for NaN
-            raise ValueError(f"clock() returned {ts}, not a time in [0, {TS_MAX:g}] seconds")
+            raise ValueError(f"{source} {ts}, not a time in [0, {TS_MAX:g}] seconds")
         if self.next_seq > INT64_MAX:
             raise OverflowError("sequence numbers exhausted")
         out = copy.copy(msg)

@@ -24,7 +24,7 @@ from typing import Any, BinaryIO
 
 import msgpack
 
-from morphostyle.protocol.codec import _view, decode, encode
+from morphostyle.protocol.codec import decode, encode, frame_view
 from morphostyle.protocol.errors import SessionError
 from morphostyle.protocol.limits import DEFAULT_LIMITS, Limits
 from morphostyle.protocol.messages import Message
@@ -108,7 +108,7 @@ class SessionWriter:
         if not math.isfinite(t):
             raise ValueError("record time must be finite")
         payload = msgpack.packb({"d": direction, "t": t, "p": None if peer is None else bytes(peer),
-                                 "f": [_view(f) for f in frames]}, use_bin_type=True)
+                                 "f": [frame_view(f) for f in frames]}, use_bin_type=True)
         self._write_payload(payload)
         self.records += 1
 

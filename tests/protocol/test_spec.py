@@ -17,8 +17,9 @@ import pytest
 from morphostyle.protocol import constants as C
 from morphostyle.protocol.codec import HEADER_OPTIONAL, HEADER_REQUIRED
 from morphostyle.protocol.errors import CODEC_CODES, ErrorCode
+from morphostyle.protocol.fields import specs_of
 from morphostyle.protocol.limits import CEILINGS, DEFAULT_LIMITS
-from morphostyle.protocol.messages import MESSAGE_TYPES, STRUCT_TYPES, Message, _specs_of
+from morphostyle.protocol.messages import MESSAGE_TYPES, STRUCT_TYPES, Message
 from morphostyle.protocol.version import PROTOCOL_VERSION
 
 PROTOCOL_DIR = Path(__file__).resolve().parents[2] / "protocol"
@@ -82,7 +83,7 @@ def _default_text(required: bool, default: object) -> str:
 
 
 def _code_rows(cls: type) -> list[list[str]]:
-    return [[name, s.describe(), _default_text(req, default)] for name, s, req, default in _specs_of(cls)[1]]
+    return [[name, s.describe(), _default_text(req, default)] for name, s, req, default in specs_of(cls)[1]]
 
 
 def test_version_line_matches_code():
@@ -129,7 +130,7 @@ def test_header_table_matches_codec():
     assert all(defaults[k] == "required" for k in HEADER_REQUIRED)
     assert all(defaults[k] == "absent" for k in HEADER_OPTIONAL)
     types = {r[0]: r[1] for r in rows}
-    for name, s, _, _ in _specs_of(Message)[0]:
+    for name, s, _, _ in specs_of(Message)[0]:
         assert types[name] == s.describe(), name
 
 
@@ -161,7 +162,10 @@ def test_canonical_constants_agree_with_motion_core():
     assert skeleton.NUM_JOINTS == C.NUM_JOINTS
 
 
-def test_protocol_imports_nothing_of_morphostyle_but_errors():
+LEAF_MODULES = ("morphostyle.errors", "morphostyle.canonical", "morphostyle.paths")
+
+
+def test_protocol_imports_nothing_of_morphostyle_but_the_leaf_modules():
     for path in sorted(PROTOCOL_DIR.glob("*.py")):
         tree = ast.parse(path.read_text(encoding="utf-8"))
         for node in ast.walk(tree):
@@ -173,6 +177,6 @@ def test_protocol_imports_nothing_of_morphostyle_but_errors():
                 names = [node.module or ""]
             for name in names:
                 if name.startswith("morphostyle"):
-                    assert name == "morphostyle.errors" or name.startswith("morphostyle.protocol"), (
+                    assert name in LEAF_MODULES or name.startswith("morphostyle.protocol"), (
                         f"{path.name} imports {name}"
                     )
