@@ -24,6 +24,10 @@ The writer (:func:`write_bvh`, :func:`format_bvh`) writes standard HIERARCHY/MOT
 Blender's importer reads: tabs, a 6-channel root, 3 rotation channels per joint, an End Site on
 every leaf; :meth:`BVH.from_skeleton` builds a writable :class:`BVH` from a
 :class:`~morphostyle.motion.skeleton.Skeleton` with local rotations and root positions.
+:func:`motion_bvh` / :func:`write_motion_bvh` do the same for motion on the canonical 22-joint
+skeleton with a chosen rest pose (``"canonical"`` or the anatomical ``"tpose"`` of
+``motion/rest_pose.py``) and joint name set (``"smpl"``, ``"mixamo"``, ``"unity"``, see
+``motion/names.py``); the same world joint positions come out of either.
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ import numpy as np
 
 from morphostyle.errors import DataError
 from morphostyle.motion.kinematics import forward_kinematics
+from morphostyle.motion.names import joint_names
+from morphostyle.motion.rest_pose import with_rest
 from morphostyle.motion.rotations import euler_to_quat, qidentity, qnormalize, quat_to_euler
 from morphostyle.motion.skeleton import Skeleton, children_of
 
@@ -727,3 +733,56 @@ def write_bvh(path: str | os.PathLike, bvh: BVH, units: str | float = "m", preci
     path = Path(path)
     path.write_text(format_bvh(bvh, units=units, precision=precision))
     return path
+
+
+def motion_bvh(
+    skeleton: Skeleton,
+    rotations: np.ndarray,  # (T, 22, 4)
+    root_positions: np.ndarray,  # (T, 3)
+    fps: float = 20.0,
+    rest: str = "canonical",
+    names: str = "smpl",
+    order: str = "ZXY",
+    end_site_length: float = 0.05,
+    pelvis_tail: bool = False,
+) -> BVH:
+    """A writable clip of motion on the canonical skeleton (``skeleton``: SMPL names and parents, any
+    rest offsets, e.g. a branch-fitted rest) with ``rest`` "canonical" (the skeleton's own rest,
+    exactly :meth:`BVH.from_skeleton`) or "tpose" (arms out, head up: ``rest_pose.to_tpose``, the
+    same world positions), joints named by the set ``names`` ("smpl", "mixamo", "unity"; joints
+    stay in SMPL order, a file is written depth-first). ``pelvis_tail`` adds an End Site to the
+    root's block at spine1's rest offset: Blender then draws the pelvis bone from the pelvis to
+    spine1 instead of a 2 cm stub (the mean of its three children); positions are unchanged, but
+    strict readers may reject an End Site in a joint that has children. The defaults keep today's
+    output."""
+    new_names = joint_names(names)
+    sk, rot = with_rest(skeleton, rotations, rest)  # (T, 22, 4)
+    bvh = BVH.from_skeleton(sk, rot, root_positions, fps=fps, order=order, end_site_length=end_site_length)
+    if names.lower() != "smpl":
+        if bvh.names != joint_names("smpl"):
+            raise ValueError(f"name set {names!r} renames the canonical (SMPL-named) 22 joints, got {bvh.names}")
+        bvh.names = new_names
+    if pelvis_tail:
+        if tuple(skeleton.names[:4]) != joint_names("smpl")[:4]:
+            raise ValueError("pelvis_tail needs the canonical skeleton (spine1 is joint 3)")
+        bvh.end_sites = ((0, np.array(sk.offsets[3])),) + tuple(bvh.end_sites)
+    return bvh
+
+
+def write_motion_bvh(
+    path: str | os.PathLike,
+    skeleton: Skeleton,
+    rotations: np.ndarray,  # (T, 22, 4)
+    root_positions: np.ndarray,  # (T, 3)
+    fps: float = 20.0,
+    rest: str = "canonical",
+    names: str = "smpl",
+    units: str | float = "m",
+    precision: int = 6,
+    pelvis_tail: bool = False,
+) -> Path:
+    """Write motion on the canonical skeleton with a chosen rest pose and name set (see
+    :func:`motion_bvh`); returns the path. Read it back in SMPL order with
+    ``read_bvh(path).reordered(names.joint_names(names))``."""
+    bvh = motion_bvh(skeleton, rotations, root_positions, fps=fps, rest=rest, names=names, pelvis_tail=pelvis_tail)
+    return write_bvh(path, bvh, units=units, precision=precision)

@@ -16,13 +16,14 @@ from morphostyle.motion.bvh import (
     detect_units,
     format_bvh,
     list_bvh_members,
+    motion_bvh,
     parse_bvh,
     read_bvh,
     write_bvh,
 )
 from morphostyle.motion.kinematics import forward_kinematics
 from morphostyle.motion.rotations import axis_angle_to_quat, qnormalize
-from morphostyle.motion.skeleton import canonical_skeleton
+from morphostyle.motion.skeleton import Skeleton, canonical_skeleton
 from morphostyle.paths import data_root
 
 TINY = """HIERARCHY
@@ -310,3 +311,38 @@ def test_bad_frame_time_and_header():
     assert "expected 'Frames: <number>'" in _err(TINY.replace("Frames: 2", "Frame 2"))
     assert "expected 'HIERARCHY'" in _err("hello\n")
     assert "unmatched" in _err(TINY.replace("MOTION", "}\nMOTION"))
+
+
+# ------------------------------------------------------------- rest pose and name sets (writer)
+
+def _random_canonical_motion(frames: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(3)
+    rot = qnormalize(axis_angle_to_quat(rng.normal(scale=0.6, size=(frames, 22, 3))))  # (T, 22, 4)
+    root = rng.normal(size=(frames, 3))  # (T, 3)
+    return rot, root
+
+
+def test_motion_bvh_defaults_are_from_skeleton():
+    sk = canonical_skeleton()
+    rot, root = _random_canonical_motion()
+    assert format_bvh(motion_bvh(sk, rot, root, fps=20.0)) == format_bvh(BVH.from_skeleton(sk, rot, root, fps=20.0))
+
+
+def test_motion_bvh_tpose_names_and_pelvis_tail():
+    sk = canonical_skeleton()
+    rot, root = _random_canonical_motion()
+    want, _ = forward_kinematics(rot, root, sk.offsets, sk.parents)
+    bvh = motion_bvh(sk, rot, root, rest="tpose", names="unity", pelvis_tail=True)
+    assert bvh.names[:2] == ("Hips", "LeftUpperLeg")
+    text = format_bvh(bvh)
+    # The pelvis End Site closes the root's block (one tab deep), after its children.
+    head = text[: text.index("MOTION")]
+    assert head.endswith(f"\n\tEnd Site\n\t{{\n\t\tOFFSET 0.000000 {sk.offsets[3, 1]:.6f} 0.000000\n\t}}\n}}\n")
+    back = parse_bvh(text, "tail.bvh", units="m").reordered(bvh.names)
+    pelvis_ends = [off for j, off in back.end_sites if j == 0]
+    assert len(pelvis_ends) == 1 and len(back.end_sites) == 6  # the pelvis and the five leaves
+    np.testing.assert_allclose(pelvis_ends[0], sk.offsets[3], atol=1e-6)
+    got, _ = back.global_positions()
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    with pytest.raises(ValueError, match="SMPL-named"):
+        motion_bvh(Skeleton(tuple(f"j{i}" for i in range(22)), sk.parents, sk.offsets), rot, root, names="mixamo")
