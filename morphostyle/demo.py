@@ -76,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def default_output() -> Path:
-    from morphostyle.viewer.cli import ffmpeg_exe
+    from morphostyle.viewer.writers import ffmpeg_exe
 
     return Path.cwd() / DEFAULTS.out_dir / ("demo.mp4" if ffmpeg_exe() else "demo.gif")
 
@@ -111,7 +111,7 @@ def _check(args: argparse.Namespace, stylizer) -> None:
 
 def _demo(args: argparse.Namespace) -> int:
     from morphostyle.viewer.app import check_live_options
-    from morphostyle.viewer.cli import output_kind
+    from morphostyle.viewer.writers import output_kind
 
     check_live_options(args)
     headless = args.headless or not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))

@@ -88,12 +88,13 @@ def _timeit(fn, reps: int) -> float:
 
 
 def chunk_latency(st, report: BenchReport, reps: int) -> None:
-    from morphostyle.runtime.banks import _encode_uncached
+    from morphostyle.runtime.banks import StyleRef
     from morphostyle.runtime.synth import synthetic_walk
 
     feats = st.features_of(synthetic_walk(197))  # (196, 263)
     ref = st.features_of(synthetic_walk(61, phase0=1.0))
     code = st.style_code(ref)
+    uncached = StyleRef("bench-naive", st, features=ref, cached=False)  # code() re-encodes the reference
     beta = st.body("tall").beta
 
     def ours(b: int):
@@ -102,7 +103,7 @@ def chunk_latency(st, report: BenchReport, reps: int) -> None:
     def naive(b: int):
         def run():
             for _ in range(b):
-                st.stylize_windows([feats], [_encode_uncached(st, ref, None)], [beta], [0.5])
+                st.stylize_windows([feats], [uncached.code()], [beta], [0.5])
         return run
 
     for b in (1, 10):
@@ -202,7 +203,7 @@ def tradeoff(st, report: BenchReport, cfg: BenchConfig) -> None:
 
 
 def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str) -> None:
-    from morphostyle.runtime.client import Client
+    from morphostyle.protocol.client import Client
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
     from morphostyle.runtime.synth import synthetic_walk
@@ -244,14 +245,14 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str) -> None:
             for s in range(n):
                 sends[f"b{s}"].append(time.time())
                 c.send_window(f"b{s}", positions=walks[s][i : i + 3])
-            while (msg := c._recv_wire(0)) is not None:
+            while (msg := c.recv(0)) is not None:
                 take(msg, time.time())
         behind = time.time() - (t0 + frames / fps)
         for s in range(n):
             c.close_stream(f"b{s}")
         deadline = time.time() + 60
         while len(closed) < n and time.time() < deadline:
-            msg = c._recv_wire(1.0)
+            msg = c.recv(1.0)
             if msg is not None:
                 take(msg, time.time())
         expected = int((frames - 1) / fps * 20) + 1

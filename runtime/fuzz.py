@@ -77,7 +77,7 @@ def malformed_messages(seed: int = 0) -> Iterator[list[bytes]]:
 def run_fuzz(count: int = 100_000, seed: int = 0, max_seconds: float = 600.0, endpoint: str | None = None,
              healthy_every: int = 250, context: zmq.Context | None = None) -> dict:
     """Send ``count`` bad messages (or for ``max_seconds``) beside a healthy stream; the report."""
-    from morphostyle.runtime.client import Client
+    from morphostyle.protocol.client import Client
     from morphostyle.runtime.synth import synthetic_walk
 
     worker = None

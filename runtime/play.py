@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from morphostyle.protocol import messages as m
-from morphostyle.runtime.client import Client
+from morphostyle.protocol.client import Client
 from morphostyle.runtime.export import collect, write_outputs
 
 
@@ -74,11 +74,7 @@ def play(path: str, out: str, cfg: PlayConfig = PlayConfig()) -> dict[str, float
                 if delay > 0:
                     time.sleep(delay)
             c.send_window(cfg.stream, positions=pos[i : i + cfg.window])
-            while True:  # keep the socket drained while playing
-                msg = c._recv_wire(0)
-                if msg is None:
-                    break
-                c.inbox.append(msg)
+            c.drain()  # keep the socket drained while playing
         c.close_stream(cfg.stream)
         got = list(c.frames(cfg.stream, timeout=cfg.timeout))
     data = collect(got)

@@ -5,8 +5,9 @@ the same connection) and a PUB socket (``stream_opened``, ``frames``, ``ack``, `
 errors of every stream, under the stream id as topic), on 127.0.0.1 unless told otherwise. One
 thread runs the event loop: drain inbound messages (at most ``max_messages_per_tick``), decode each
 with the peer limits the worker declared (``protocol.codec``, the only place bytes become messages),
-check the connection's sequence numbers, serve it, then run every model window that became ready
-across all streams in one ``Stylizer.stylize_windows`` call per batch and send the frames in order.
+check the connection's sequence numbers, serve it (``handlers``: one per client message class), then
+run every model window that became ready across all streams in one ``Stylizer.stylize_windows`` call
+per batch and send the frames in order.
 Anything a peer gets wrong is answered with a typed ``error`` and changes nothing else; a failure
 inside one stream's computation closes that stream (``internal``, fatal) and no other. Connections
 silent for ``idle_factor * heartbeat_s`` lose their streams (``closed``, reason ``idle``). ``stop()``
@@ -97,6 +98,19 @@ class Worker:
         self._pubsock: zmq.Socket | None = None
         self.batches = 0
         self.windows_run = 0
+        # the handler of each message class a client sends: handler(conn, msg, now)
+        self.handlers: dict[type[m.Message], Callable[[Connection, Any, float], None]] = {
+            m.Window: self._on_window,
+            m.Hello: self._on_hello,
+            m.OpenStream: self._on_open,
+            m.SetStyle: self._on_change,
+            m.SetBody: self._on_change,
+            m.SetAlpha: self._on_change,
+            m.Close: self._on_close,
+            m.Heartbeat: self._on_heartbeat,
+            m.StatsRequest: self._on_stats,
+            m.Error: self._on_client_error,
+        }
 
     # ------------------------------------------------------------------------------ sockets
 
@@ -199,9 +213,7 @@ class Worker:
         """The PUB copy: the same message and send time, with the stream's own sequence number."""
         if self._pubsock is None:
             return
-        msg = stream.pub.stamp(msg)
-        if ts is not None:
-            object.__setattr__(msg, "ts", ts)
+        msg = stream.pub.stamp(msg, ts)  # a new message: the stream's seq, the given send time (or now)
         frames = encode_pub(msg)
         if self.session is not None:
             self.session.write("pub", frames[1:], t=self.clock())
@@ -266,34 +278,29 @@ class Worker:
         return s
 
     def _dispatch(self, conn: Connection, msg: m.Message, now: float) -> None:
-        t = msg.TYPE
-        if t == "window":
-            self._on_window(conn, msg, now)
-        elif t == "hello":
-            self._on_hello(conn, msg)
-        elif t == "open_stream":
-            self._on_open(conn, msg)
-        elif t in ("set_style", "set_body", "set_alpha"):
-            self._on_change(conn, msg)
-        elif t == "close":
-            s = self._own(conn, msg)
-            if msg.flush:
-                jobs = s.pipe.flush(now)
-                self._queue(jobs)
-                s.closing = "client"
-                if not jobs:
-                    self._maybe_closed(s)
-            else:
-                s.pipe.flushed = True
-                self._close_stream(s, "client")
-        elif t == "heartbeat":
-            self._send(conn, m.Heartbeat(reply_to=msg.msg_id))
-        elif t == "stats_request":
-            self._on_stats(conn, msg)
-        elif t == "error":
-            self.log.info("client_error", code=msg.code, message=msg.message[:200])
+        handler = self.handlers.get(type(msg))
+        if handler is not None:  # the codec accepts only CLIENT_TYPES; each has a handler
+            handler(conn, msg, now)
 
-    def _on_hello(self, conn: Connection, msg: m.Hello) -> None:
+    def _on_close(self, conn: Connection, msg: m.Close, now: float) -> None:
+        s = self._own(conn, msg)
+        if msg.flush:
+            jobs = s.pipe.flush(now)
+            self._queue(jobs)
+            s.closing = "client"
+            if not jobs:
+                self._maybe_closed(s)
+        else:
+            s.pipe.flushed = True
+            self._close_stream(s, "client")
+
+    def _on_heartbeat(self, conn: Connection, msg: m.Heartbeat, now: float) -> None:
+        self._send(conn, m.Heartbeat(reply_to=msg.msg_id))
+
+    def _on_client_error(self, conn: Connection, msg: m.Error, now: float) -> None:
+        self.log.info("client_error", code=msg.code, message=msg.message[:200])
+
+    def _on_hello(self, conn: Connection, msg: m.Hello, now: float) -> None:
         conn.client = msg.client
         version = negotiate(parse_version(msg.version))  # the codec accepted our major
         caps = ["chunk", "stream"] + (["pub"] if self._pubsock is not None else [])
@@ -307,7 +314,7 @@ class Worker:
             reply_to=msg.msg_id))
         self.log.info("hello", client=msg.client, protocol=version)
 
-    def _on_open(self, conn: Connection, msg: m.OpenStream) -> None:
+    def _on_open(self, conn: Connection, msg: m.OpenStream, now: float) -> None:
         lim = self.config.limits
         if self._stop.is_set():
             raise ProtocolError(E.SHUTTING_DOWN, "the worker is stopping")
@@ -347,15 +354,15 @@ class Worker:
         s.counters.frames_in += msg.num_frames
         self._queue(s.pipe.feed(msg, now))
 
-    def _on_change(self, conn: Connection, msg: m.Message) -> None:
+    def _on_change(self, conn: Connection, msg: m.SetStyle | m.SetBody | m.SetAlpha, now: float) -> None:
         s = self._own(conn, msg)
         crossfade = self.config.default_crossfade if msg.crossfade is None else msg.crossfade
         extra: dict[str, str] = {}
-        if msg.TYPE == "set_style":
+        if isinstance(msg, m.SetStyle):
             ref = self.styles.resolve(msg.style, msg.caption)
             eff = s.pipe.change(style=ref, crossfade=crossfade)
             extra["style_id"] = ref.style_id
-        elif msg.TYPE == "set_body":
+        elif isinstance(msg, m.SetBody):
             body = self.bodies.resolve(msg.target)
             eff = s.pipe.change(body=body, crossfade=crossfade)
             extra["body_id"] = body[0]
@@ -364,7 +371,7 @@ class Worker:
         self._both(s, m.Ack(stream=s.sid, of=msg.TYPE, effective_frame=eff, reply_to=msg.msg_id, **extra))
         self.log.info("change", stream=s.sid, of=msg.TYPE, effective_frame=eff, **extra)
 
-    def _on_stats(self, conn: Connection, msg: m.StatsRequest) -> None:
+    def _on_stats(self, conn: Connection, msg: m.StatsRequest, now: float) -> None:
         if msg.stream is not None:
             own = [self._own(conn, msg)]
         else:

@@ -28,7 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from morphostyle.errors import ConfigError, MorphoStyleError
-from morphostyle.viewer.live import LiveConfig, PubSource, StreamController, Timeline, bvh_poses, performer_poses
+from morphostyle.viewer.live import LiveConfig, PubSource, StreamController
+from morphostyle.viewer.poses import bvh_poses, performer_poses
+from morphostyle.viewer.timeline import Timeline
+from morphostyle.viewer.writers import open_writer, output_kind
 
 DEMO_ACTIONS = ("walk", "wave", "turn_left", "walk", "stop", "turn_right", "walk", "wave")
 
@@ -183,7 +186,6 @@ def record(source: PubSource, output: str, width: int = 640, height: int = 360, 
     from tqdm import tqdm
 
     from morphostyle.viewer.camera import CameraConfig, OrbitCamera
-    from morphostyle.viewer.cli import open_writer, output_kind
     from morphostyle.viewer.renderer import RenderConfig, Renderer
 
     kind = output_kind(output)

@@ -13,12 +13,14 @@ connection. When a controller is attached, the source draws the input pose each 
 (``source_frame``) beside the stylised output, and measures end-to-end latency from the send time of
 that input frame. A watch-only viewer (no controller) draws the output alone. :class:`Timeline` keeps
 the style, body and alpha in force per output frame (from acks' ``effective_frame``) for the labels and
-the overlay. Only ``protocol`` and ``motion`` are used (DESIGN.md section 6): no runtime, no model.
+the overlay (``viewer/timeline.py``). The controller's connection is the protocol's ``Client``
+(``protocol/client.py``); only ``protocol`` and ``motion`` are used: no runtime, no model.
 """
 
 from __future__ import annotations
 
 import itertools
+import os
 import queue
 import threading
 import time
@@ -31,11 +33,13 @@ import zmq
 
 from morphostyle.errors import ConfigError, MorphoStyleError
 from morphostyle.protocol import messages as m
-from morphostyle.protocol.codec import Sequencer, decode, decode_pub, encode, pub_topic
+from morphostyle.protocol.client import Client, ClientError
+from morphostyle.protocol.codec import decode_pub, pub_topic
 from morphostyle.protocol.constants import ALPHA_MAX
 from morphostyle.protocol.errors import ProtocolError
 from morphostyle.protocol.limits import LIMIT_CEILINGS
 from morphostyle.viewer.scene import PALETTE, Actor, Overlay, ViewFrame
+from morphostyle.viewer.timeline import InputLog, Timeline
 
 INPUT_COLOR = PALETTE[0]  # blue
 OUTPUT_COLOR = PALETTE[1]  # orange
@@ -63,30 +67,7 @@ class LiveConfig:
 
 
 def _sid() -> str:
-    import os
-
     return f"live-{os.getpid()}-{int(time.time() * 1000) % 100000}"
-
-
-class Timeline:
-    """Style, body and alpha in force from an output frame on; thread-safe."""
-
-    def __init__(self, style: str = "?", body: str = "?", alpha: float | None = None) -> None:
-        self._lock = threading.Lock()
-        self._changes: list[tuple[int, dict[str, object]]] = [(0, {"style": style, "body": body, "alpha": alpha})]
-
-    def set(self, frame: int, **fields: object) -> None:
-        with self._lock:
-            self._changes.append((int(frame), fields))
-            self._changes.sort(key=lambda c: c[0])
-
-    def at(self, frame: int) -> dict[str, object]:
-        out: dict[str, object] = {}
-        with self._lock:
-            for f, fields in self._changes:
-                if f <= frame:
-                    out.update(fields)
-        return out
 
 
 def _name(ident: str | None) -> str:
@@ -96,26 +77,6 @@ def _name(ident: str | None) -> str:
     return ident.split(":", 1)[1] if ident.startswith("preset:") else ident[:16]
 
 
-class InputLog:
-    """Source poses the controller sent, by source frame, with their send times (bounded; thread-safe)."""
-
-    def __init__(self, keep: int = 4096) -> None:
-        self._lock = threading.Lock()
-        self._poses: dict[int, tuple[np.ndarray, float]] = {}
-        self._keep = keep
-
-    def add(self, first: int, poses: np.ndarray, t: float) -> None:
-        with self._lock:
-            for i, p in enumerate(poses):
-                self._poses[first + i] = (p, t)
-            for k in [k for k in self._poses if k < first + len(poses) - self._keep]:
-                del self._poses[k]
-
-    def get(self, frame: int) -> tuple[np.ndarray, float] | None:
-        with self._lock:
-            return self._poses.get(int(frame))
-
-
 class StreamController:
     """Owns one stream on the worker's ROUTER (see the module docstring); the feeder runs in a thread.
 
@@ -123,7 +84,8 @@ class StreamController:
     :class:`~morphostyle.errors.MorphoStyleError` with the worker's presets); ``start(poses)`` feeds
     the poses (an iterable of (22, 3) canonical positions at 20 fps, endless or not; a finite one is
     closed with a flush at its end); ``set_style`` / ``set_body`` / ``set_alpha`` / ``next_style`` ...
-    queue a change for the feeder thread to send (sockets stay on one thread); ``stop()`` closes."""
+    queue a change for the feeder thread to send (sockets stay on one thread); ``stop()`` closes.
+    The connection is a :class:`~morphostyle.protocol.client.Client`."""
 
     FPS = 20.0
 
@@ -143,66 +105,45 @@ class StreamController:
         self.sent_frames = 0
         self.finished = threading.Event()  # the feeder thread ended
         self.close_sent = False
-        self._seq = Sequencer(time.time)
-        self._ids = itertools.count()
         self._pending: dict[str, tuple[str, object]] = {}
         self._commands: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.sock = (context or zmq.Context.instance()).socket(zmq.DEALER)
-        self.sock.setsockopt(zmq.LINGER, 500)
-        self.sock.setsockopt(zmq.RCVHWM, 100000)
-        self.sock.connect(config.control)
-
-    # ------------------------------------------------------------------ wire (one thread at a time)
-    def _msg_id(self) -> str:
-        return f"v{next(self._ids)}"
-
-    def _send(self, msg: m.Message) -> m.Message:
-        msg = self._seq.stamp(msg)
-        self.sock.send_multipart(encode(msg), copy=False)
-        return msg
-
-    def _recv(self, timeout: float) -> m.Message | None:
-        if not self.sock.poll(int(timeout * 1000)):
-            return None
-        return decode(self.sock.recv_multipart(copy=False), LIMIT_CEILINGS, accept=m.SERVER_TYPES)
-
-    def _request(self, msg: m.Message) -> m.Message:
-        sent = self._send(msg)
-        deadline = time.monotonic() + self.config.timeout
-        while (left := deadline - time.monotonic()) > 0:
-            got = self._recv(left)
-            if got is not None and got.reply_to == sent.msg_id:
-                return got
-        raise MorphoStyleError(f"the worker at {self.config.control} did not answer {sent.TYPE} within "
-                               f"{self.config.timeout:g} s", hint="is 'morphostyle serve' running there?")
+        self.client = Client(config.control, context=context, name="morphostyle-view 0.1", timeout=config.timeout,
+                             hello=False, linger_ms=500, id_prefix="v")
 
     # ------------------------------------------------------------------ set-up (caller's thread)
+    def _request(self, msg: m.Message, reply: type[m.Message]) -> m.Message:
+        try:
+            return self.client.request(msg, reply)
+        except TimeoutError:
+            raise MorphoStyleError(f"the worker at {self.config.control} did not answer {msg.TYPE} within "
+                                   f"{self.config.timeout:g} s", hint="is 'morphostyle serve' running there?") from None
+
     def open(self) -> m.StreamOpened:
         """Hello, then open the stream with the config's style, body and alpha."""
-        c = self.config
-        welcome = self._request(m.Hello(client="morphostyle-view 0.1", msg_id=self._msg_id()))
-        if not isinstance(welcome, m.Welcome):
-            raise MorphoStyleError(f"the worker refused hello: {getattr(welcome, 'message', welcome)}")
-        self.welcome = welcome
+        c, client = self.config, self.client
+        try:
+            welcome = self._request(client.hello_msg(), m.Welcome)
+        except ClientError as err:
+            raise MorphoStyleError(f"the worker refused hello: {err.error.message}") from None
+        self.welcome = client.welcome = welcome
         if c.style not in welcome.style_presets:
             raise ConfigError(f"unknown style preset {c.style!r}",
                               hint=f"style presets: {', '.join(welcome.style_presets)}")
         if not 0.0 <= c.alpha <= ALPHA_MAX:
             raise ConfigError(f"alpha {c.alpha} is outside [0, {ALPHA_MAX:g}]")
         stream_kw = {"hop": c.hop, "lookahead": c.lookahead} if c.mode == "stream" else {}
-        reply = self._request(m.OpenStream(stream=self.stream, source=m.Source(kind="canonical"), fps=self.FPS,
-                                           target=target_of(c.body, welcome.body_presets),
-                                           style=m.Style(kind="preset", name=c.style), alpha=float(c.alpha),
-                                           mode=c.mode, msg_id=self._msg_id(), **stream_kw))
-        if isinstance(reply, m.Error):
+        msg = client.open_msg(self.stream, fps=self.FPS, target=target_of(c.body, welcome.body_presets),
+                              style=c.style, alpha=float(c.alpha), mode=c.mode, **stream_kw)
+        try:
+            reply = self._request(msg, m.StreamOpened)
+        except ClientError as err:
             hint = None
-            if reply.code == "unknown_preset":
+            if err.code == "unknown_preset":
                 hint = (f"style presets: {', '.join(welcome.style_presets)}; "
                         f"body presets: {', '.join(welcome.body_presets)}")
-            raise ConfigError(f"the worker refused the stream: {reply.code}: {reply.message}", hint=hint)
-        assert isinstance(reply, m.StreamOpened)
+            raise ConfigError(f"the worker refused the stream: {err.code}: {err.error.message}", hint=hint) from None
         self.opened = reply
         self.timeline.set(0, style=_name(reply.style_id), body=c.body, alpha=float(c.alpha))
         return reply
@@ -211,9 +152,10 @@ class StreamController:
         """Send a no-op ``set_alpha`` (the same alpha, no crossfade) whose ack also goes out on PUB:
         a subscriber that sees it knows its subscription is live (ZeroMQ drops PUB messages sent
         before a SUB's subscription arrives). Call before ``start``."""
-        reply = self._request(m.SetAlpha(stream=self.stream, alpha=self.alpha, crossfade=0, msg_id=self._msg_id()))
-        if isinstance(reply, m.Error):
-            raise MorphoStyleError(f"probe failed: {reply.code}: {reply.message}")
+        try:
+            self._request(self.client.set_alpha_msg(self.stream, self.alpha, crossfade=0), m.Ack)
+        except ClientError as err:
+            raise MorphoStyleError(f"probe failed: {err.code}: {err.error.message}") from None
 
     # ------------------------------------------------------------------ key actions (any thread)
     def set_style(self, name: str) -> None:
@@ -253,23 +195,21 @@ class StreamController:
         return self
 
     def _command(self, kind: str, value: object) -> None:
-        fade = self.config.crossfade
-        mid = self._msg_id()
+        fade, client = self.config.crossfade, self.client
         if kind == "style":
-            msg: m.Message = m.SetStyle(stream=self.stream, style=m.Style(kind="preset", name=str(value)),
-                                        crossfade=fade, msg_id=mid)
+            msg: m.Message = client.set_style_msg(self.stream, str(value), crossfade=fade)
         elif kind == "body":
             presets = self.welcome.body_presets if self.welcome else ()
-            msg = m.SetBody(stream=self.stream, target=target_of(str(value), presets), crossfade=fade, msg_id=mid)
+            msg = client.set_body_msg(self.stream, target_of(str(value), presets), crossfade=fade)
         else:
-            msg = m.SetAlpha(stream=self.stream, alpha=float(value), crossfade=fade, msg_id=mid)
-        self._pending[mid] = (kind, value)
-        self._send(msg)
+            msg = client.set_alpha_msg(self.stream, float(value), crossfade=fade)
+        self._pending[msg.msg_id] = (kind, value)  # type: ignore[index]
+        client.send(msg)
 
     def _drain(self) -> None:
         while True:
             try:
-                got = self._recv(0)
+                got = self.client.recv(0)
             except ProtocolError as exc:  # never expected from our worker; shown, not fatal
                 self.message = f"bad reply: {exc.code.value}"
                 continue
@@ -296,14 +236,14 @@ class StreamController:
                 self._drain()
                 if self.paused:
                     if time.monotonic() - last_sent > hb:
-                        self._send(m.Heartbeat())
+                        self.client.heartbeat()
                         last_sent = time.monotonic()
                     time.sleep(0.02)
                     clock0 = time.monotonic() - self.sent_frames / self.FPS  # resume on the clock, no burst
                     continue
                 block = list(itertools.islice(poses, c.window))
                 if not block:
-                    self._send(m.Close(stream=self.stream, flush=True))
+                    self.client.close_stream(self.stream, flush=True)
                     self.close_sent = True
                     break
                 if c.rate == "native":
@@ -316,7 +256,7 @@ class StreamController:
                         break
                 arr = np.ascontiguousarray(np.stack(block), np.float32)
                 self.inputs.add(self.sent_frames, arr, time.time())
-                self._send(m.Window(stream=self.stream, first_frame=self.sent_frames, positions=arr))
+                self.client.send_window(self.stream, first_frame=self.sent_frames, positions=arr)
                 self.sent_frames += len(block)
                 last_sent = time.monotonic()
             # keep answering (acks of late key presses) until told to stop
@@ -333,11 +273,11 @@ class StreamController:
             self._thread.join(5.0)
         if close and not self.close_sent and self.opened is not None:
             try:
-                self._send(m.Close(stream=self.stream, flush=False))
+                self.client.close_stream(self.stream, flush=False)
                 self.close_sent = True
             except zmq.ZMQError:
                 pass
-        self.sock.close(linger=500)
+        self.client.close()
 
 
 def target_of(body: str, presets: tuple[str, ...]) -> m.Target:
@@ -531,29 +471,3 @@ class PubSource:
         if lat.size == 0:
             return {}
         return {"p50_ms": float(np.percentile(lat, 50) * 1000), "p99_ms": float(np.percentile(lat, 99) * 1000)}
-
-
-def performer_poses(seed: int = 0, speed: float = 1.2, actions: tuple[str, ...] | None = None,
-                    seconds: float | None = None) -> Iterator[np.ndarray]:
-    """(22, 3) canonical poses of the procedural performer at 20 fps, endless or ``seconds`` long."""
-    from morphostyle.viewer.procedural import PerformerConfig, ProceduralPerformer
-
-    try:
-        perf = ProceduralPerformer(PerformerConfig(seed=seed, speed=speed, fps=20.0, actions=actions))
-    except ValueError as err:
-        raise ConfigError(str(err)) from err
-    frames = perf.frames()
-    return frames if seconds is None else itertools.islice(frames, max(1, int(round(seconds * 20.0))))
-
-
-def bvh_poses(path: str, seconds: float | None = None) -> np.ndarray:
-    """(T, 22, 3) canonical positions of a motion file (``.bvh``, ``zip::member``, ``.npz``) at 20 fps."""
-    from morphostyle.viewer.source import load_positions, resample
-
-    pos, fps = load_positions(path)
-    pos = resample(pos, fps, 20.0).astype(np.float32)
-    if seconds is not None:
-        pos = pos[: max(1, int(round(seconds * 20.0)))]
-    if len(pos) < 8:
-        raise ConfigError(f"{path} has {len(pos)} frames at 20 fps; a stream needs at least 8")
-    return pos

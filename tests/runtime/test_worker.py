@@ -18,9 +18,9 @@ import torch
 import zmq
 
 from morphostyle.protocol import messages as m
+from morphostyle.protocol.client import AsyncClient, Client, ClientError
 from morphostyle.protocol.codec import decode_pub, encode
 from morphostyle.protocol.limits import Limits
-from morphostyle.runtime.client import AsyncClient, Client, ClientError
 from morphostyle.runtime.clock import ManualClock
 from morphostyle.runtime.config import WorkerConfig
 from morphostyle.runtime.export import collect
@@ -100,6 +100,11 @@ def test_concurrent_streams_are_ordered_continuous_and_published(st, walk, trans
         sub.close(0)
         w.stop()
         w.join()
+
+
+def test_every_client_message_class_has_a_handler(st):
+    w = Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub=None), log=JsonLog.null())
+    assert set(w.handlers) == {m.MESSAGE_TYPES[t] for t in m.CLIENT_TYPES}
 
 
 def test_live_set_style_is_acknowledged_and_applied_from_the_next_chunk(st, walk):

@@ -53,7 +53,8 @@ def collect(source, limit_s: float = 60.0, on_frame=None) -> list[ViewFrame]:
 
 def test_viewer_owns_a_stream_and_draws_its_pub_frames(worker):
     from morphostyle.viewer.app import connect
-    from morphostyle.viewer.live import INPUT_COLOR, OUTPUT_COLOR, LiveConfig, performer_poses
+    from morphostyle.viewer.live import INPUT_COLOR, OUTPUT_COLOR, LiveConfig
+    from morphostyle.viewer.poses import performer_poses
     from morphostyle.viewer.renderer import RenderConfig, Renderer
 
     poses = list(performer_poses(seconds=3.0, actions=("walk",)))
@@ -101,8 +102,9 @@ def test_viewer_owns_a_stream_and_draws_its_pub_frames(worker):
 
 
 def test_watch_only_viewer_follows_another_connections_stream(worker):
-    from morphostyle.runtime.client import Client
-    from morphostyle.viewer.live import LiveConfig, PubSource, performer_poses
+    from morphostyle.protocol.client import Client
+    from morphostyle.viewer.live import LiveConfig, PubSource
+    from morphostyle.viewer.poses import performer_poses
 
     source = PubSource(LiveConfig(pub=worker.pub_endpoint))  # no stream id: the first one seen
     time.sleep(0.5)  # a SUB's subscription reaches the PUB asynchronously; a watcher cannot probe
@@ -139,7 +141,8 @@ def test_controller_errors_list_the_presets(worker):
 @needs_xvfb
 def test_window_app_draws_the_live_stream_at_display_rate(worker, monkeypatch):
     from morphostyle.viewer.app import connect, run_window
-    from morphostyle.viewer.live import INPUT_COLOR, OUTPUT_COLOR, LiveConfig, performer_poses
+    from morphostyle.viewer.live import INPUT_COLOR, OUTPUT_COLOR, LiveConfig
+    from morphostyle.viewer.poses import performer_poses
 
     with xvfb() as disp:
         monkeypatch.setenv("DISPLAY", disp)
