@@ -448,7 +448,7 @@ def specs_of(cls: type) -> tuple[tuple[tuple[str, Spec, bool, Any], ...], tuple[
 
 
 class WireStruct:
-    """Base of messages and nested structs: field validation, wire conversion and deep equality."""
+    """Base of messages and nested structs: field validation and wire conversion (deep equality: ``messages.same``)."""
 
     WIRE_NAME: ClassVar[str] = ""
 
