@@ -1,0 +1,223 @@
+"""Contact-aware foot locking, a floor, and root tracking on finished joint positions.
+
+Conventions: positions are world joint positions (T, 22, 3) on the canonical joint order
+(``motion/skeleton.py``), metres, Y up; the floor is the plane y = ``floor``. Contacts are per foot
+joint, in HumanML3D's feature order: (T, 4) = left ankle, left toe, right ankle, right toe, each a
+value in [0, 1] (the 263 features' last four channels, decoded or from the input).
+
+Every step here is **frame-causal**: frame t depends only on frames <= t and on the state the
+previous frames left. So a clip processed in one call and the same clip processed block by block
+(the streaming worker's hops) give the same frames, bit for bit, and a stream needs no future frames.
+
+* ``ContactGate``: hysteresis on a joint's contact value (on above ``on``, off once it stayed below
+  ``off`` for ``min_off`` frames), so a contact does not flicker.
+* ``FootLocker``: while a foot joint is in contact it is held where the contact began, pulled to the
+  floor (the foot's lowest joint on the floor); the lock's weight ramps in over ``blend_in`` frames
+  and out over ``blend_out`` frames after release, so no pop is visible. The leg reaches the goal by a
+  two-bone IK of hip-knee-ankle that keeps the bone lengths exactly and the knee in the plane it bent
+  in (its swing plane); the toe follows the ankle at its exact distance. Outside contact no joint of
+  the legs goes below the floor.
+* ``RootTracker``: moves the whole body horizontally towards a reference root path (the performer's)
+  with a bounded correction speed. It runs before the foot locker, which keeps planted feet planted,
+  so following the performer never makes a stance foot slide: the correction shows up in the swing
+  phases and in the planted leg's joints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# joints of the canonical skeleton (SMPL order)
+HIPS = (1, 2)  # left, right
+KNEES = (4, 5)
+ANKLES = (7, 8)
+TOES = (10, 11)
+LEG_JOINTS = (1, 2, 4, 5, 7, 8, 10, 11)
+
+
+@dataclass(frozen=True)
+class FootLockConfig:
+    on: float = 0.5  # contact value at or above which a contact starts
+    off: float = 0.4  # contact value below which a contact may end
+    min_off: int = 2  # frames below ``off`` before the contact ends (hysteresis)
+    blend_in: int = 1  # frames over which a new lock's weight ramps from 0 to 1 (1: at once; the lock starts
+    # where the joint is, so only the pull to the floor moves it, and later ramps let the foot slide first)
+    blend_out: int = 3  # frames over which a released lock's weight ramps back to 0
+    max_drift: float = 0.30  # metres: a lock whose free position moved further away is released
+    max_reach: float = 0.999  # fraction of the leg's length the IK may stretch it to
+    floor: float = 0.0  # height of the floor plane (metres)
+
+
+@dataclass(frozen=True)
+class RootTrackConfig:
+    max_speed: float = 1.0  # metres per second: the largest horizontal correction speed
+    gain: float = 0.25  # fraction of the remaining offset corrected per frame (below the speed bound)
+
+
+class ContactGate:
+    """Hysteresis of one joint's contact value: ``step(c) -> bool``."""
+
+    def __init__(self, cfg: FootLockConfig) -> None:
+        self.cfg = cfg
+        self.on = False
+        self.below = 0
+
+    def step(self, c: float) -> bool:
+        if not self.on:
+            if c >= self.cfg.on:
+                self.on, self.below = True, 0
+        elif c < self.cfg.off:
+            self.below += 1
+            if self.below >= self.cfg.min_off:
+                self.on = False
+        else:
+            self.below = 0
+        return self.on
+
+
+@dataclass
+class _Lock:
+    target: np.ndarray | None = None  # (3,) where the joint is held
+    weight: float = 0.0  # current blend weight in [0, 1]
+    active: bool = False  # the contact is on (ramping in or held) rather than releasing
+
+
+def _normalize(v: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, eps)
+
+
+def two_bone_ik(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, goal: np.ndarray, l1: float, l2: float,
+                max_reach: float = 0.999) -> tuple[np.ndarray, np.ndarray]:
+    """Knee and ankle (3,) that put the ankle at ``goal`` (or as near as the leg reaches) from a fixed hip.
+
+    The thigh keeps length ``l1`` and the shin ``l2`` exactly; the knee stays in the plane spanned by
+    the hip-to-goal line and the knee's current bend direction (its swing plane).
+    """
+    d_vec = goal - hip  # (3,)
+    d = float(np.linalg.norm(d_vec))
+    lo, hi = abs(l1 - l2) + 1e-6, (l1 + l2) * max_reach
+    u = d_vec / d if d > 1e-9 else _normalize(ankle - hip)
+    d = min(max(d, lo), hi)
+    goal = hip + u * d
+    bend = knee - hip  # the current bend direction, made orthogonal to u
+    n = bend - u * float(bend @ u)
+    if np.linalg.norm(n) < 1e-9:  # a straight leg: bend forward (+Z) as a knee does
+        n = np.array([0.0, 0.0, 1.0]) - u * u[2]
+    n = _normalize(n)
+    cos_t = np.clip((l1 * l1 + d * d - l2 * l2) / (2 * l1 * d), -1.0, 1.0)
+    new_knee = hip + l1 * (cos_t * u + np.sqrt(1.0 - cos_t * cos_t) * n)
+    return new_knee, goal
+
+
+@dataclass
+class FootLocker:
+    """Frame-causal foot locking and floor for one stream (or one clip): ``process(positions, contacts)``."""
+
+    bones: np.ndarray  # (22,) bone lengths of the skeleton the positions are on (bones[j] = |j - parent(j)|)
+    cfg: FootLockConfig = field(default_factory=FootLockConfig)
+
+    def __post_init__(self) -> None:
+        self.gates = [ContactGate(self.cfg) for _ in range(4)]  # l ankle, l toe, r ankle, r toe
+        self.locks = [_Lock() for _ in range(4)]
+
+    def process(self, positions: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+        """(T, 22, 3) positions, (T, 4) contacts -> (T, 22, 3) with feet locked and above the floor."""
+        out = np.array(positions, dtype=np.float64, copy=True)
+        for t in range(len(out)):
+            self._frame(out[t], contacts[t])
+        return out
+
+    def contact_state(self) -> list[bool]:
+        """Whether each of the four foot joints is locked now (for tests and the root tracker)."""
+        return [lk.active for lk in self.locks]
+
+    def _update_lock(self, k: int, on: bool, free: np.ndarray, pinned: np.ndarray) -> None:
+        lk, cfg = self.locks[k], self.cfg
+        if on and lk.target is not None and np.linalg.norm((free - lk.target)[[0, 2]]) > cfg.max_drift:
+            on = False  # the model walked away from the lock: let go rather than stretch the leg
+            self.gates[k].on = False
+        if on and not lk.active:  # a new contact: hold it where it begins, on the floor
+            lk.target, lk.active = pinned.copy(), True
+        elif not on and lk.active:
+            lk.active = False
+        if lk.active:
+            lk.weight = min(1.0, lk.weight + 1.0 / max(cfg.blend_in, 1))
+        else:
+            lk.weight = max(0.0, lk.weight - 1.0 / max(cfg.blend_out, 1))
+            if lk.weight == 0.0:
+                lk.target = None
+
+    def _frame(self, p: np.ndarray, c: np.ndarray) -> None:  # p (22, 3) modified in place
+        cfg = self.cfg
+        for side in (0, 1):
+            hip, knee, ankle, toe = HIPS[side], KNEES[side], ANKLES[side], TOES[side]
+            a, t = p[ankle].copy(), p[toe].copy()
+            l_foot = float(self.bones[toe])
+            # where the foot would be planted now: shifted down so its lowest joint is on the floor
+            drop = min(a[1], t[1]) - cfg.floor
+            a_pin, t_pin = a - [0.0, drop, 0.0], t - [0.0, drop, 0.0]
+            for k, (free, pin) in enumerate(((a, a_pin), (t, t_pin))):
+                on = self.gates[2 * side + k].step(float(c[2 * side + k]))
+                self._update_lock(2 * side + k, on, free, pin)
+            la, lt = self.locks[2 * side], self.locks[2 * side + 1]
+            a_goal = a if la.target is None else (1 - la.weight) * a + la.weight * la.target
+            t_free = a_goal + (t - a)  # the toe moves rigidly with the ankle
+            t_goal = t_free if lt.target is None else (1 - lt.weight) * t_free + lt.weight * lt.target
+            # keep the foot's length exact: the less locked end gives way
+            if lt.weight > la.weight:
+                a_goal = t_goal + l_foot * _normalize(a_goal - t_goal)
+            else:
+                t_goal = a_goal + l_foot * _normalize(t_goal - a_goal)
+            # the floor: neither foot joint below it
+            for goal in (a_goal, t_goal):
+                goal[1] = max(goal[1], cfg.floor)
+            new_knee, a_reached = two_bone_ik(p[hip], p[knee], a, a_goal, float(self.bones[knee]),
+                                              float(self.bones[ankle]), cfg.max_reach)
+            # if the leg could not reach, the toe follows the reached ankle
+            t_goal = t_goal + (a_reached - a_goal)
+            t_goal = a_reached + l_foot * _normalize(t_goal - a_reached)
+            if t_goal[1] < cfg.floor:  # rotate the foot up about the ankle until the toe is on the floor
+                dy = cfg.floor - a_reached[1]
+                horiz = _normalize((t_goal - a_reached) * [1.0, 0.0, 1.0])
+                if abs(dy) <= l_foot:
+                    t_goal = a_reached + horiz * np.sqrt(l_foot * l_foot - dy * dy) + [0.0, dy, 0.0]
+            p[knee], p[ankle], p[toe] = new_knee, a_reached, t_goal
+
+
+@dataclass
+class RootTracker:
+    """Frame-causal horizontal correction towards a reference root path: ``process(positions, reference)``."""
+
+    fps: float
+    cfg: RootTrackConfig = field(default_factory=RootTrackConfig)
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the correction applied last frame
+
+    def process(self, positions: np.ndarray, reference_root: np.ndarray) -> np.ndarray:
+        """(T, 22, 3) positions, (T, 3) reference root (the performer's pelvis) -> translated positions."""
+        out = np.array(positions, dtype=np.float64, copy=True)
+        step_max = self.cfg.max_speed / self.fps
+        for t in range(len(out)):
+            want = np.array([reference_root[t, 0] - positions[t, 0, 0], 0.0, reference_root[t, 2] - positions[t, 0, 2]])
+            delta = (want - self.offset) * self.cfg.gain
+            n = float(np.linalg.norm(delta))
+            if n > step_max:
+                delta *= step_max / n
+            self.offset = self.offset + delta
+            out[t] += self.offset
+        return out
+
+
+def toe_skate(positions: np.ndarray, fps: float, near: float = 0.03) -> float:
+    """Median horizontal speed (m/s) of each toe over the frames where it is within ``near`` metres of its own
+    lowest height: how much planted feet slide. (T, 22, 3) -> float (the mean of the two toes' medians)."""
+    out = []
+    for toe in TOES:
+        y = positions[:, toe, 1]
+        v = np.linalg.norm(np.diff(positions[:, toe][:, [0, 2]], axis=0), axis=-1) * fps  # (T-1,)
+        mask = (y[:-1] - y.min()) <= near
+        if mask.any():
+            out.append(float(np.median(v[mask])))
+    return float(np.mean(out)) if out else 0.0

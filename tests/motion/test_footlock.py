@@ -1,0 +1,106 @@
+"""Foot locking, floor and root tracking (motion/footlock.py): frame-causal (block by block equals one call),
+exact bones, nothing below the floor, planted feet held, the root follows a reference path at bounded speed."""
+
+from __future__ import annotations
+
+import numpy as np
+from tests_helpers import synthetic_walk
+
+from morphostyle.motion.footlock import (
+    ANKLES,
+    TOES,
+    FootLocker,
+    RootTracker,
+    toe_skate,
+    two_bone_ik,
+)
+from morphostyle.motion.skeleton import PARENTS
+
+
+
+def _bones(p: np.ndarray) -> np.ndarray:  # (T, 22, 3) -> (T, 21)
+    return np.linalg.norm(p[:, 1:] - p[:, list(PARENTS[1:])], axis=-1)
+
+
+def _sliding_walk(frames: int = 160, slide: float = 0.008) -> tuple[np.ndarray, np.ndarray]:
+    """A walk (1 m/s along +Z) whose stance feet slide forward ``slide`` m per frame and float 2 cm, as a
+    decoder's do, with exact leg bones (built by two-bone IK); contacts = the stance phases. (T,22,3), (T,4)."""
+    p = synthetic_walk(frames)
+    t = np.arange(frames) / 20.0
+    p[:, :, 2] += t[:, None] * 1.0 - p[:, :1, 2]  # the pelvis walks along +Z at 1 m/s
+    p[:, :, 0] -= p[:, :1, 0]
+    p[:, :, 1] += 0.92 - p[:, :1, 1]
+    l1, l2, lf = 0.40, 0.40, 0.12
+    contacts = np.zeros((frames, 4))
+    period = 20  # frames per stride
+    for side, (hip, knee, ankle, toe) in enumerate(((1, 4, 7, 10), (2, 5, 8, 11))):
+        p[:, hip] = p[:, 0] + [0.09 if side == 0 else -0.09, -0.05, 0.0]
+        plant = None
+        for f in range(frames):
+            phase = ((f + side * period // 2) % period) / period
+            if phase < 0.6:  # stance: the foot stays (and slides a little)
+                if plant is None:
+                    plant = np.array([p[f, hip, 0], 0.1, p[f, 0, 2] + 0.15])
+                plant = plant + [0.0, 0.0, slide]
+                goal = plant + [0.0, 0.02, 0.0]
+                contacts[f, 2 * side:2 * side + 2] = 1.0
+            else:  # swing: forward with a lift
+                plant = None
+                s_ = (phase - 0.6) / 0.4
+                goal = np.array([p[f, hip, 0], 0.1 + 0.08 * np.sin(np.pi * s_), p[f, 0, 2] - 0.15 + 0.3 * s_])
+            bend = p[f, hip] + [0.0, -0.2, 0.2]
+            k, a_ = two_bone_ik(p[f, hip], bend, bend, goal, l1, l2)
+            p[f, knee], p[f, ankle] = k, a_
+            p[f, toe] = a_ + [0.0, -0.08, np.sqrt(lf * lf - 0.08 * 0.08)]
+    return p, contacts
+
+
+def test_blockwise_equals_one_call() -> None:
+    p, c = _sliding_walk()
+    bones = np.r_[0.0, _bones(p[:1])[0]]
+    whole = FootLocker(bones).process(p, c)
+    fl = FootLocker(bones)
+    blocks = [fl.process(p[a:a + n], c[a:a + n]) for a, n in ((0, 7), (7, 1), (8, 50), (58, 102))]
+    assert np.array_equal(np.concatenate(blocks), whole)
+    ref = p[:, 0] + [0.3, 0.0, -0.2]
+    whole_r = RootTracker(20.0).process(p, ref)
+    rt = RootTracker(20.0)
+    assert np.array_equal(np.concatenate([rt.process(p[:33], ref[:33]), rt.process(p[33:], ref[33:])]), whole_r)
+
+
+def test_bones_exact_floor_respected_and_planted_feet_held() -> None:
+    p, c = _sliding_walk()
+    bones = np.r_[0.0, _bones(p[:1])[0]]
+    out = FootLocker(bones).process(p, c)
+    legs = [j - 1 for j in (4, 5, 7, 8, 10, 11)]  # the bones the locker moves get the given lengths exactly
+    assert np.abs(_bones(out)[:, legs] - bones[1:][legs]).max() < 1e-9
+    assert out[:, [*ANKLES, *TOES], 1].min() >= -1e-9
+    assert toe_skate(out, 20.0) < 0.5 * toe_skate(p, 20.0)
+    # during a held toe contact the toe is on the floor and does not move
+    locked = c[:, 1] > 0.5
+    assert np.median(out[locked, TOES[0], 1]) < 0.005
+    # joints other than the legs are untouched
+    others = [j for j in range(22) if j not in (4, 5, 7, 8, 10, 11)]
+    assert np.array_equal(out[:, others], p[:, others])
+
+
+def test_two_bone_ik_reaches_keeps_lengths_and_swing_plane() -> None:
+    hip, knee, ankle = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.55, 0.08]), np.array([0.0, 0.1, 0.0])
+    l1, l2 = np.linalg.norm(knee - hip), np.linalg.norm(ankle - knee)
+    goal = np.array([0.05, 0.15, 0.1])
+    k, a = two_bone_ik(hip, knee, ankle, goal, l1, l2)
+    assert np.allclose(a, goal) and np.isclose(np.linalg.norm(k - hip), l1) and np.isclose(np.linalg.norm(a - k), l2)
+    assert (k - hip)[2] > 0  # the knee still bends forward
+    far = np.array([0.0, -2.0, 0.0])  # out of reach: the leg stretches towards it, lengths kept
+    k, a = two_bone_ik(hip, knee, ankle, far, l1, l2)
+    assert np.isclose(np.linalg.norm(k - hip), l1) and np.isclose(np.linalg.norm(a - k), l2) and a[1] < hip[1]
+
+
+def test_root_tracker_follows_at_bounded_speed() -> None:
+    p, _ = _sliding_walk(200)
+    ref = p[:, 0] + [0.5, 0.0, 0.0]  # the performer stands 0.5 m to the side
+    out = RootTracker(20.0).process(p, ref)
+    step = np.linalg.norm(np.diff(out[:, 0] - p[:, 0], axis=0), axis=-1)
+    assert step.max() <= 1.0 / 20.0 + 1e-12  # at most 1 m/s of correction
+    assert np.linalg.norm((out[-1, 0] - ref[-1])[[0, 2]]) < 1e-3
+    assert np.allclose(out[:, :, 1], p[:, :, 1])  # horizontal only
