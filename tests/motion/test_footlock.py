@@ -17,7 +17,6 @@ from morphostyle.motion.footlock import (
 from morphostyle.motion.skeleton import PARENTS
 
 
-
 def _bones(p: np.ndarray) -> np.ndarray:  # (T, 22, 3) -> (T, 21)
     return np.linalg.norm(p[:, 1:] - p[:, list(PARENTS[1:])], axis=-1)
 
