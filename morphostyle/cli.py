@@ -20,6 +20,7 @@ COMMAND_MODULES: list[str] = [
     "morphostyle.model.body_cli",
     "morphostyle.viewer.cli",
     "morphostyle.model.infer.cli",
+    "morphostyle.model.infer.onnx_export",
     "morphostyle.runtime.cli",
     "morphostyle.model.eval.cli",
     "morphostyle.demo",
