@@ -2,16 +2,17 @@
 
 Pipeline of :func:`load_canonical` / :func:`to_canonical`: read the BVH (``motion/bvh.py``, metres,
 units given or detected), resample the source's local rotations by slerp and its local
-translations linearly to the target rate (interpolated, never decimated; the output spans the
-source's duration, frame k at time k / fps), forward kinematics, take the 22 mapped joint
-positions (``motion/rigs.py``: detected or given rig, missing spine joints interpolated along the
-chain), turn the clip upright if its up axis is not +Y (detected from the body), then HumanML3D's
-``uniform_skeleton`` (canonical bone lengths, root trajectory scaled by the leg-length ratio) and
-``normalize_placement`` (lowest joint of the clip at y = 0, root xz at the origin and facing +Z at
-frame 0), both from ``motion/features.py``. With ``rotations=True`` the clip's local rotations
-come from ``kinematics.inverse_kinematics`` on ``kinematics.fit_branch_rest`` of the canonical
-skeleton (canonical bone lengths, branch directions fitted to the clip), returned as ``rest``:
-FK of ``rotations`` on ``rest`` reproduces ``positions`` exactly.
+translations linearly to the target rate (``motion/resample.py``: interpolated, never
+decimated; the output spans the source's duration, frame k at time k / fps), forward kinematics,
+take the 22 mapped joint positions (``motion/rigs.py``: detected or given rig, missing spine
+joints interpolated along the chain), turn the clip upright if its up axis is not +Y (detected
+from the body), then HumanML3D's ``uniform_skeleton`` (canonical bone lengths, root trajectory
+scaled by the leg-length ratio) and ``normalize_placement`` (lowest joint of the clip at y = 0,
+root xz at the origin and facing +Z at frame 0), both from ``motion/features.py``. With
+``rotations=True`` the clip's local rotations come from ``kinematics.inverse_kinematics`` on
+``kinematics.fit_branch_rest`` of the canonical skeleton (canonical bone lengths, branch
+directions fitted to the clip), returned as ``rest``: FK of ``rotations`` on ``rest`` reproduces
+``positions`` exactly.
 
 Conventions: Y up, +Z forward, +X to the body's left, metres, quaternions (w, x, y, z), 20 fps.
 
@@ -36,8 +37,9 @@ import numpy as np
 from morphostyle.errors import ConfigError, DataError
 from morphostyle.motion.bvh import BVH, Source, read_bvh
 from morphostyle.motion.kinematics import fit_branch_rest, forward_kinematics, inverse_kinematics
+from morphostyle.motion.resample import resample_local
 from morphostyle.motion.rigs import RigMap, detect_rig, load_rig
-from morphostyle.motion.rotations import qbetween, qrot, qslerp
+from morphostyle.motion.rotations import qbetween, qrot
 from morphostyle.motion.skeleton import FOOT_LEFT, FOOT_RIGHT, Skeleton, canonical_skeleton
 
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -67,31 +69,6 @@ class CanonicalMotion:
     @property
     def num_frames(self) -> int:
         return int(self.positions.shape[0])
-
-
-def resample(
-    rotations: np.ndarray,  # (T, J, 4)
-    translations: np.ndarray,  # (T, J, 3)
-    source_fps: float,
-    fps: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Local rotations by slerp and translations linearly, from ``source_fps`` to ``fps``.
-
-    Output frame k is at time k / fps, for every such time within the source's duration
-    (T - 1) / source_fps; a one-frame clip stays one frame.
-    """
-    n_src = rotations.shape[0]
-    if n_src <= 1 or abs(source_fps - fps) < 1e-9 * fps:
-        return rotations.copy(), translations.copy()
-    duration = (n_src - 1) / source_fps
-    n_out = int(np.floor(duration * fps + 1e-6)) + 1
-    src_t = np.arange(n_out) * (source_fps / fps)  # (T',) fractional source frame
-    i0 = np.clip(np.floor(src_t + 1e-9).astype(np.int64), 0, n_src - 2)
-    w = np.clip(src_t - i0, 0.0, 1.0)  # (T',)
-    wj = np.broadcast_to(w[:, None], (n_out, rotations.shape[1]))  # (T', J)
-    rot = qslerp(rotations[i0], rotations[i0 + 1], wj)  # (T', J, 4)
-    trans = (1.0 - w)[:, None, None] * translations[i0] + w[:, None, None] * translations[i0 + 1]  # (T', J, 3)
-    return rot, trans
 
 
 def detect_up_axis(positions: np.ndarray) -> str:
@@ -134,7 +111,7 @@ def to_canonical(
         raise DataError(f"{bvh.source}: {bvh.num_frames} frame(s); a motion needs at least 2",
                         "export the clip with its frames")
     src_fps = float(source_fps) if source_fps is not None else bvh.fps
-    rot, trans = resample(bvh.rotations, bvh.translations, src_fps, fps)
+    rot, trans = resample_local(bvh.rotations, bvh.translations, src_fps, fps)
     glob, _ = forward_kinematics(rot, trans[:, 0], trans, bvh.parents)  # (T', J, 3)
     mapped = resolved.apply(glob)  # (T', 22, 3)
     up = detect_up_axis(mapped) if up_axis == "auto" else up_axis.lower()

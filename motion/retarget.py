@@ -135,19 +135,22 @@ def _two_bone_ik(hip, knee, ankle, goal, a, b):
 
 
 def replay_directions(positions: np.ndarray, lengths: np.ndarray, root: np.ndarray) -> np.ndarray:
-    """Every bone keeps its observed direction and gets ``lengths[j]``: (T, 22, 3) positions.
+    """Every bone keeps its observed direction and gets its length: positions (T, 22, 3), bone
+    lengths (22,) or per frame (T, 22) (a body changing over time), root positions (T, 3) ->
+    (T, 22, 3) positions.
 
     This is FK of the source's swing-only local rotations (HumanML3D's convention) on the target
     skeleton; it is exact for joints with several children (pelvis, spine3) even when the source's
     chains are not rigid with each other, as in HumanML3D data.
     """
+    lengths = np.asarray(lengths)
     out = np.empty_like(positions)
     out[:, 0] = root
     for j in range(1, NUM_JOINTS):
         p = PARENTS[j]
         bone = positions[:, j] - positions[:, p]
         norm = np.linalg.norm(bone, axis=-1, keepdims=True)
-        out[:, j] = out[:, p] + bone / np.maximum(norm, 1e-12) * lengths[j]
+        out[:, j] = out[:, p] + bone / np.maximum(norm, 1e-12) * lengths[..., j, None]  # (T, 3)
     return out
 
 

@@ -1,20 +1,21 @@
 """Style codes and bodies of the worker, by id: what ``Style`` and ``Target`` resolve to, cached.
 
-``StyleBank`` turns a ``Style`` (preset, reference motion as features or as positions at any rate,
-or a ``style_id`` it handed out before) plus a caption into a ``StyleRef`` and its id; the code
-itself comes from the Stylizer's LRU (``Stylizer.style_code``), computed once per (reference,
-caption, checkpoint). With ``cache=False`` (the benchmark's naive baseline) a reference's code is
-recomputed for every model window instead. ``BodyBank`` does the same for a ``Target`` (preset,
-beta, text, or a canonical target skeleton) through ``Stylizer.body``. Ids are short, stable and
-valid protocol ids (``preset:proud``, ``ref:<hash>``, ``beta:<hash>``); both banks are bounded LRUs.
-Worker-level failures are ``ProtocolError``s with ``unknown_preset``, ``unknown_style_id`` or
-``input_mismatch``.
+One cache per kind, all of them the Stylizer's or ``model/infer/cache.LRU``s: ``StyleBank`` turns
+a ``Style`` (preset, reference motion as features or as positions at any rate, or a ``style_id`` it
+handed out before) plus a caption into a ``StyleRef`` and its id. Its id table (an LRU of
+``style_ids`` references) is what ``Style(kind="cached")`` names; the code itself is cached only
+by the Stylizer (``Stylizer.style_code``, once per (reference, caption, checkpoint)). With
+``cache=False`` (the benchmark's naive baseline) a reference's code is recomputed for every model
+window instead (``Stylizer.encode_style``). ``BodyBank`` resolves a ``Target`` (preset, beta,
+text, or a canonical target skeleton) through ``Stylizer.body``, whose body cache it bounds
+(``body_ids``); it keeps no bodies of its own. Ids are short, stable and valid protocol ids
+(``preset:proud``, ``ref:<hash>``, ``beta:<hash>``). Worker-level failures are ``ProtocolError``s
+with ``unknown_preset``, ``unknown_style_id`` or ``input_mismatch``.
 """
 
 from __future__ import annotations
 
 import hashlib
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,11 +23,12 @@ import numpy as np
 import torch
 
 from morphostyle.errors import MorphoStyleError
+from morphostyle.model.infer.cache import LRU
 from morphostyle.model.infer.stylizer import Body, Stylizer
+from morphostyle.motion.resample import Resampler
 from morphostyle.motion.skeleton import JOINT_NAMES, PARENTS, Skeleton
 from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.protocol.messages import Style, Target
-from morphostyle.runtime.source import Resampler
 
 E = ErrorCode
 MIN_REFERENCE_FRAMES = 8  # shortest reference motion (20 fps frames) the style encoder is given
@@ -39,24 +41,6 @@ def _digest(*parts: Any) -> str:
     return h.hexdigest()[:16]
 
 
-class _Bounded(OrderedDict):
-    def __init__(self, size: int) -> None:
-        super().__init__()
-        self.size = size
-
-    def get_lru(self, key: str) -> Any:
-        if key in self:
-            self.move_to_end(key)
-            return self[key]
-        return None
-
-    def put(self, key: str, value: Any) -> None:
-        self[key] = value
-        self.move_to_end(key)
-        while len(self) > self.size:
-            self.popitem(last=False)
-
-
 @dataclass
 class StyleRef:
     """A resolved style: ``code()`` is its fused style code (S,)."""
@@ -67,28 +51,15 @@ class StyleRef:
     features: np.ndarray | None = None  # (R, 263) raw features of a reference
     caption: str | None = None
     cached: bool = True
-    _code: torch.Tensor | None = None
 
     def code(self) -> torch.Tensor:
+        """The style code (S,): a preset's, or the reference's from the Stylizer's cache (``cached``)
+        or computed now (the naive baseline)."""
         if self.preset is not None:
             return self.stylizer.style_code(self.preset)
         if self.cached:
-            if self._code is None:
-                self._code = self.stylizer.style_code(self.features, self.caption)
-            return self._code
-        return _encode_uncached(self.stylizer, self.features, self.caption)
-
-
-@torch.no_grad()
-def _encode_uncached(st: Stylizer, feats: np.ndarray, caption: str | None) -> torch.Tensor:
-    """The style code of raw features, bypassing every cache (the naive baseline)."""
-    cap = None
-    if caption:
-        from morphostyle.model.nets.text_encoder import encode_texts
-
-        cap = encode_texts([caption]).to(st.device)
-    x = st.normalize(feats)[None]
-    return st.model.encode_style(x, cap, drop=torch.zeros(1, dtype=torch.bool, device=st.device)).s[0].detach()
+            return self.stylizer.style_code(self.features, self.caption)
+        return self.stylizer.encode_style(self.features, self.caption)
 
 
 class StyleBank:
@@ -98,7 +69,7 @@ class StyleBank:
         self.stylizer = stylizer
         self.cache = cache
         self.max_frames = max_frames  # longest reference motion at 20 fps (welcome.limits.max_reference_frames)
-        self._ids = _Bounded(size)
+        self.ids: LRU[StyleRef] = LRU(size)  # style id -> reference, what Style(kind="cached") names
 
     def resolve(self, style: Style, caption: str | None = None) -> StyleRef:
         st = self.stylizer
@@ -108,7 +79,7 @@ class StyleBank:
                                                       f"{', '.join(st.style_presets)}")
             ref = StyleRef(f"preset:{style.name}", st, preset=style.name)
         elif style.kind == "cached":
-            ref = self._ids.get_lru(style.style_id)
+            ref = self.ids.get(style.style_id)
             if ref is None:
                 raise ProtocolError(E.UNKNOWN_STYLE_ID, f"style id {style.style_id!r} is not (or no longer) "
                                                         "cached here; send the reference again")
@@ -134,12 +105,12 @@ class StyleBank:
                 raise ProtocolError(E.INPUT_MISMATCH, f"a reference motion needs at least {MIN_REFERENCE_FRAMES} "
                                                       "feature rows")
             ref = self._reference(feats, caption)
-        self._ids.put(ref.style_id, ref)
+        self.ids.put(ref.style_id, ref)
         return ref
 
     def _reference(self, feats: np.ndarray, caption: str | None) -> StyleRef:
         sid = f"ref:{_digest(feats, caption, self.stylizer.checkpoint_id)}"
-        ref = self._ids.get_lru(sid)
+        ref = self.ids.get(sid)
         if ref is None:
             ref = StyleRef(sid, self.stylizer, features=feats, caption=caption, cached=self.cache)
             if self.cache:
@@ -151,16 +122,17 @@ class StyleBank:
                 if not bool(torch.isfinite(code).all()):
                     raise ProtocolError(E.INPUT_MISMATCH, "the reference motion gives a non-finite style code "
                                                           "(check its units)")
-            self._ids.put(sid, ref)
+            self.ids.put(sid, ref)
         return ref
 
 
 class BodyBank:
-    """Resolves ``Target`` messages to (body id, ``Body``); keeps ``size`` ids (LRU)."""
+    """Resolves ``Target`` messages to (body id, ``Body``) through the Stylizer's body cache, which it
+    bounds to ``size`` bodies (LRU)."""
 
     def __init__(self, stylizer: Stylizer, size: int = 64) -> None:
         self.stylizer = stylizer
-        self._ids = _Bounded(size)
+        stylizer.bodies.resize(size)
 
     def resolve(self, target: Target) -> tuple[str, Body]:
         st = self.stylizer
@@ -179,17 +151,12 @@ class BodyBank:
             bid, make = f"text:{_digest(target.text)}", lambda: st.body(target.text)
         else:
             off = np.asarray(target.skeleton.offsets, np.float64)  # (22, 3) metres
-            neutral = st.body("neutral").beta
             bid = f"skel:{_digest(off)}"
 
             def make() -> Body:
-                return Body("skeleton", neutral, Skeleton(JOINT_NAMES, PARENTS, off))
-        hit = self._ids.get_lru(bid)
-        if hit is None:
-            try:
-                hit = make()
-            except MorphoStyleError as exc:
-                raise ProtocolError(E.INPUT_MISMATCH, f"the target body cannot be built: "
-                                                      f"{str(exc).splitlines()[0][:200]}") from None
-            self._ids.put(bid, hit)
-        return bid, hit
+                return st.body(Skeleton(JOINT_NAMES, PARENTS, off))
+        try:
+            return bid, make()
+        except MorphoStyleError as exc:
+            raise ProtocolError(E.INPUT_MISMATCH, f"the target body cannot be built: "
+                                                  f"{str(exc).splitlines()[0][:200]}") from None

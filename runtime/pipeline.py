@@ -6,20 +6,22 @@ moment, so that what a window computes depends only on the order of the stream's
 on timing (replays are exact up to batch-size rounding). The worker runs the jobs of all streams
 in batches and hands each result back with ``complete``, in order.
 
+The window plan, the cross-fades and the finishing are ``model/infer/windows.py`` (shared with the
+offline ``Stylizer``, which stylises a clip exactly as a chunk-mode stream of it):
+
 * ``chunk`` mode: windows of exactly 196 feature rows (the paper's chunk) starting every
   ``196 - overlap`` rows; each job emits the rows up to the next window's start; the ``overlap``
-  rows two windows share are cross-faded linearly in feature space (as ``Stylizer.stylize_features``
-  does for a whole clip). Latency: 196 frames.
+  rows two windows share are cross-faded linearly in feature space. Latency: 196 frames.
 * ``stream`` mode: a sliding window ending ``lookahead`` rows after the ``hop`` rows it emits (at
   most 196 rows, fewer at the start); the rows the previous window predicted as its lookahead are
   cross-faded into the new ones. Latency: ``hop + lookahead`` frames.
 
 Features of a window are extracted from its canonical frames plus up to ``past_context`` frames
-before it (HumanML3D's uniform skeleton and placement, as for a clip). Emitted rows are recovered
-block by block with one continuous root trajectory (``features.recover_continuing``), bones get
-the target body's exact lengths (``replay_directions``), the floor is fixed by the first block,
+before it (HumanML3D's uniform skeleton and placement, as for a clip); a features stream's rows
+are used as they come. Emitted rows are recovered block by block with one continuous root
+trajectory, bones get the target body's exact lengths, the floor is fixed by the first block,
 and local rotations come from IK on the target skeleton with branch directions fitted once per
-stream (``fit_branch_rest``); positions are FK of those rotations, so both always agree.
+stream; positions are FK of those rotations, so both always agree (``windows.Finisher``).
 
 ``set_style`` / ``set_body`` / ``set_alpha`` take effect from the next window not yet planned and
 are cross-faded in feature space over ``crossfade`` rows: the windows in the fade run under both
@@ -32,18 +34,18 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from morphostyle.canonical import CHUNK
+from morphostyle.model.infer import windows as W
 from morphostyle.model.infer.stylizer import Body
 from morphostyle.motion import features as F
-from morphostyle.motion.kinematics import fit_branch_rest, forward_kinematics, inverse_kinematics
-from morphostyle.motion.rotations import qinv, qnormalize, qrot
-from morphostyle.motion.skeleton import NUM_JOINTS, PARENTS, Skeleton
+from morphostyle.motion.resample import Resampler
+from morphostyle.motion.skeleton import NUM_JOINTS
 from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.protocol.messages import Window
 from morphostyle.runtime.banks import StyleRef
-from morphostyle.runtime.source import CANONICAL_FPS, Resampler, SourceConverter
+from morphostyle.runtime.source import CANONICAL_FPS, SourceConverter
 
 E = ErrorCode
-CHUNK = 196  # feature rows of one model window (the paper's T)
 
 
 @dataclass(frozen=True)
@@ -66,8 +68,7 @@ class Fade:
 
     def weights(self, a: int, b: int) -> np.ndarray:
         """Weight of the new params for rows a..b-1: 0 before the fade, 1 after it, linear inside."""
-        r = np.arange(a, b, dtype=np.float64)
-        return np.clip((r - self.start + 1) / (self.length + 1), 0.0, 1.0)
+        return W.fade_weights(self.start, self.length, a, b)
 
 
 @dataclass
@@ -87,6 +88,10 @@ class Job:
     feats: np.ndarray | None = None  # (W, 263) raw content features, filled by prepare()
     cancelled: bool = False
     weights: np.ndarray | None = field(default=None, repr=False)  # (W,) new-params weight, None: all new
+
+    @property
+    def span(self) -> W.Span:
+        return W.Span(self.start, self.stop, self.emit_from, self.emit_to, self.final)
 
     def runs(self) -> list[tuple[np.ndarray, Params]]:
         """The (features, params) forward-pass inputs of this job: one, or two during a fade."""
@@ -112,24 +117,6 @@ class Block:
     ready_t: float
 
 
-def _yaw_quat(half: np.ndarray) -> np.ndarray:
-    half = np.asarray(half, np.float64)
-    z = np.zeros_like(half)
-    return np.stack([np.cos(half), z, np.sin(half), z], -1)
-
-
-def _replay(positions: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Bone directions of positions (N, 22, 3) with per-frame lengths (N, 22)."""
-    out = np.empty_like(positions)
-    out[:, 0] = positions[:, 0]
-    for j in range(1, NUM_JOINTS):
-        p = PARENTS[j]
-        bone = positions[:, j] - positions[:, p]
-        norm = np.linalg.norm(bone, axis=-1, keepdims=True)
-        out[:, j] = out[:, p] + bone / np.maximum(norm, 1e-12) * lengths[:, j : j + 1]
-    return out
-
-
 class StreamPipeline:
     """A stream's buffer, window plan and output recovery (see the module docstring)."""
 
@@ -141,8 +128,10 @@ class StreamPipeline:
         self.fps = float(fps)
         self.mode = mode
         self.overlap = overlap if mode == "chunk" else 0
-        self.hop = int(hop) if mode == "stream" else CHUNK - overlap  # rows emitted per job
-        self.lookahead = int(lookahead) if mode == "stream" else overlap
+        self.plan = (W.WindowPlan.chunked(overlap, CHUNK) if mode == "chunk" else
+                     W.WindowPlan.streaming(int(hop), int(lookahead), CHUNK))  # type: ignore[arg-type]
+        self.hop = self.plan.hop  # rows emitted per job
+        self.lookahead = self.plan.lookahead
         self.past_context = past_context
         self.max_queue_frames = max_queue_frames
         self.params = params
@@ -157,18 +146,14 @@ class StreamPipeline:
         self.jobs_done = 0
         self.flushed = False
         self.out_next = 0  # next output frame index
-        self._tail: np.ndarray | None = None  # rows the last job computed beyond what it emitted (raw)
-        self._tail_start = 0
-        self._root = F.RootState()
-        self._rest_dirs: Skeleton | None = None
-        self._last: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None  # last row's frame, row, yaw
-        self._floor: float | None = None
+        self.crossfade = W.TailCrossFade()  # rows the last job computed beyond what it emitted
+        self.finisher = W.Finisher()  # root, fitted rest and floor, block to block
 
     # ------------------------------------------------------------------------------- input
 
     @property
     def latency_frames(self) -> int:
-        return CHUNK if self.mode == "chunk" else self.hop + self.lookahead
+        return self.plan.latency_frames
 
     @property
     def rows(self) -> int:
@@ -214,20 +199,13 @@ class StreamPipeline:
             self.n_frames += len(new)
         return self._plan(now)
 
-    def _next_span(self) -> tuple[int, int, int, int]:
-        """(start, stop, emit_from, emit_to) of the next job, at full length."""
-        e = self.jobs_made * self.hop
-        if self.mode == "chunk":
-            return e, e + CHUNK, e, e + self.hop
-        stop = e + self.hop + self.lookahead
-        return max(0, stop - CHUNK), stop, e, e + self.hop
-
-    def _make(self, start: int, stop: int, emit_from: int, emit_to: int, final: bool, now: float) -> Job:
+    def _make(self, span: W.Span, now: float) -> Job:
         fade = self.fade
-        job = Job(self, self.jobs_made, start, stop, emit_from, emit_to, self.params, fade, final, now)
+        start, stop, emit_to = span.start, span.stop, span.emit_to
+        job = Job(self, self.jobs_made, start, stop, span.emit_from, emit_to, self.params, fade, span.final, now)
         if fade is not None:
             w = fade.weights(start, stop)
-            if w.min() < 1.0:
+            if w.size and w.min() < 1.0:  # an empty job (the last frame alone) runs nothing
                 job.weights = w
             if fade.start + fade.length <= emit_to:
                 self.fade = None
@@ -237,20 +215,19 @@ class StreamPipeline:
     def _plan(self, now: float) -> list[Job]:
         jobs = []
         while True:
-            start, stop, a, b = self._next_span()
-            if self.rows < stop:
+            span = self.plan.span(self.jobs_made)
+            if self.rows < span.stop:
                 return jobs
-            jobs.append(self._make(start, stop, a, b, False, now))
+            jobs.append(self._make(span, now))
 
     def flush(self, now: float) -> list[Job]:
         """The last job (rows cut to what arrived, window aligned to the end, ``final``); none if no
         row is left to send."""
         self.flushed = True
-        a = self._next_span()[2]
-        n = self.rows
-        if n <= a:  # every row went out; only the last frame (the one no row describes) is left
-            return [self._make(n, n, n, n, True, now)] if self._last is not None and n > 0 else []
-        return [self._make(max(0, n - CHUNK), n, a, n, True, now)]
+        span = self.plan.final_span(self.jobs_made, self.rows)
+        if span.empty:  # every row went out; only the last frame (the one no row describes) is left
+            return [self._make(span, now)] if self.finisher.last is not None and self.rows > 0 else []
+        return [self._make(span, now)]
 
     # ------------------------------------------------------------------------------ changes
 
@@ -264,7 +241,7 @@ class StreamPipeline:
             new = replace(new, body_id=body[0], body=body[1])
         if alpha is not None:
             new = replace(new, alpha=float(alpha))
-        effective = self._next_span()[2]
+        effective = self.plan.span(self.jobs_made).emit_from
         if crossfade > 0:
             self.fade = Fade(self.params, effective, int(crossfade))
         self.params = new
@@ -294,35 +271,18 @@ class StreamPipeline:
         """A job's forward-pass outputs (one per ``runs()``) -> the frames it emits."""
         assert job.index == self.jobs_done, "jobs of a stream complete in order"
         self.jobs_done += 1
+        skeleton = job.params.body.skeleton
         if not outs:  # the last frame alone
-            pos, row, half, lengths = self._last  # type: ignore[misc]
-            return self._finish(row[None], lengths[None], job, last_only=(pos, half))
-        out = outs[0].astype(np.float64) if job.weights is None else (
-            (1 - job.weights[:, None]) * outs[0] + job.weights[:, None] * outs[1])  # (W, 263)
-        rows = self._blend(job, out)
+            return self._block(self.finisher.last_frame(skeleton), job)
+        out = outs[0].astype(np.float64) if job.weights is None else W.mix(outs[0], outs[1], job.weights)  # (W, 263)
+        rows = self.crossfade.rows(job.span, out)  # (N, 263)
         self._trim()
         if len(rows) == 0:
             return None
         w = np.ones(len(rows)) if job.weights is None else job.weights[job.emit_from - job.start :][: len(rows)]
         old_len = (job.fade.old.body if job.weights is not None else job.params.body).skeleton.bone_lengths
-        new_len = job.params.body.skeleton.bone_lengths
-        lengths = (1 - w[:, None]) * old_len + w[:, None] * new_len  # (N, 22)
-        return self._finish(rows, lengths, job)
-
-    def _blend(self, job: Job, out: np.ndarray) -> np.ndarray:
-        """The rows [emit_from, emit_to) of a job's output, cross-faded with the previous job's tail."""
-        a, b = job.emit_from, job.emit_to
-        rows = out[a - job.start : b - job.start].copy()
-        if self._tail is not None and len(self._tail):
-            t0 = self._tail_start
-            k = min(len(self._tail) - (a - t0), len(rows))
-            if k > 0:
-                w_new = np.linspace(0.0, 1.0, k + 2)[1:-1][:, None]
-                prev = self._tail[a - t0 : a - t0 + k]
-                rows[:k] = (1 - w_new) * prev + w_new * rows[:k]
-        self._tail = out[b - job.start :].copy() if b < job.stop else None
-        self._tail_start = b
-        return rows
+        lengths = W.mix(np.broadcast_to(old_len, (len(rows), NUM_JOINTS)), skeleton.bone_lengths, w)  # (N, 22)
+        return self._block(self.finisher.block(rows, lengths, skeleton, job.final), job)
 
     def _trim(self) -> None:
         """Drop buffered frames no job can need any more (the oldest pending job starts at most
@@ -332,44 +292,14 @@ class StreamPipeline:
             self._buf = self._buf[keep - self._buf_start :]
             self._buf_start = keep
 
-    def _finish(self, rows: np.ndarray, lengths: np.ndarray, job: Job,
-                last_only: tuple[np.ndarray, float] | None = None) -> Block:
-        if last_only is None:
-            state = self._root
-            pos, self._root = F.recover_continuing(rows, state)  # (N, 22, 3)
-            half = state.half_yaw + np.concatenate([[0.0], np.cumsum(rows[:-1, 0])])  # (N,)
-            self._last = (pos[-1].copy(), rows[-1].copy(), float(half[-1]), lengths[-1].copy())
-        else:
-            pos, half = last_only[0][None], np.array([last_only[1]])
-        if job.final:
-            vel = rows[-1, F.VEL].reshape(NUM_JOINTS, 3)
-            extra = pos[-1] + qrot(np.broadcast_to(qinv(_yaw_quat(half[-1])), (NUM_JOINTS, 4)), vel)
-            pos = np.concatenate([pos, extra[None]])
-            half = np.concatenate([half, half[-1:] + rows[-1, 0]])
-            lengths = np.concatenate([lengths, lengths[-1:]])
-            if last_only is not None:
-                pos, half, lengths = pos[1:], half[1:], lengths[1:]
-        pos = _replay(pos, lengths)
-        body_sk = job.params.body.skeleton
-        if self._rest_dirs is None:
-            self._rest_dirs = fit_branch_rest(pos, body_sk)
-        rest = self._rest_dirs.with_bone_lengths(body_sk.bone_lengths)
-        rot = qnormalize(inverse_kinematics(pos, rest))  # (N, 22, 4)
-        unit = self._rest_dirs.offsets / np.maximum(self._rest_dirs.bone_lengths, 1e-12)[:, None]
-        offsets = unit[None] * lengths[:, :, None]  # (N, 22, 3) per-frame rest offsets
-        offsets[:, 0] = 0.0
-        if self._floor is None:
-            self._floor = float(pos[..., 1].min())
-        root = pos[:, 0].copy()
-        root[:, 1] -= self._floor
-        joints, _ = forward_kinematics(rot, root, offsets, PARENTS)
-        n = len(joints)
+    def _block(self, done: W.Finished, job: Job) -> Block:
+        """Finished frames -> the job's ``Block``: output frame indices and the source frames they answer."""
+        n = len(done.positions)
         idx = np.arange(self.out_next, self.out_next + n, dtype=np.int64)
         self.out_next += n
         src = idx if self.input_kind == "features" else self.resampler.source_frame(idx)
         if self.input_kind == "features":
             src = np.minimum(src, max(self.n_src - 1, 0))
-        heading = np.angle(np.exp(-2j * half))  # yaw about +Y, 0 facing +Z, positive toward +X
         f32 = np.float32
-        return Block(idx, np.asarray(src, np.int64), joints.astype(f32), rot.astype(f32), root.astype(f32),
-                     heading.astype(f32), job.final, job.ready_t)
+        return Block(idx, np.asarray(src, np.int64), done.positions.astype(f32), done.rotations.astype(f32),
+                     done.root.astype(f32), done.heading.astype(f32), job.final, job.ready_t)

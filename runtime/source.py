@@ -4,10 +4,11 @@ A stream's ``Source`` is the canonical skeleton, a named rig the worker knows (`
 the built-in rig maps of ``motion/rigs.py``) or a declared rig (joint names, parents, rest offsets,
 optional joint map). ``SourceConverter`` binds it once at ``open_stream`` (an unmappable rig is
 ``unknown_rig``) and turns each window (positions, or local rotations plus root through forward
-kinematics on the declared offsets) into canonical joint positions in metres; ``Resampler`` then
-brings them from the source rate to 20 fps by linear interpolation of the positions, streaming
-(output frame k lies at source time k / 20 s, as ``protocol/SPEC.md`` section 1 defines), so any
-split of the same source frames into windows gives the same canonical frames.
+kinematics on the declared offsets) into canonical joint positions in metres; the stream's
+``motion.resample.Resampler`` then brings them from the source rate to 20 fps by linear
+interpolation of the positions, streaming (output frame k lies at source time k / 20 s, as
+``protocol/SPEC.md`` section 1 defines), so any split of the same source frames into windows gives
+the same canonical frames.
 
 Named rigs carry no skeleton, so the joint order of their windows is fixed here: ``rig_joint_names``
 lists the rig map's source joints in canonical joint order (the first alternative of each entry,
@@ -106,53 +107,6 @@ class SourceConverter:
         if self.resolved is None:
             return glob
         return self.resolved.apply(glob)  # (F, 22, 3)
-
-
-class Resampler:
-    """Streaming linear resampling of frames (F, 22, 3) from ``fps`` to 20 fps."""
-
-    def __init__(self, fps: float, out_fps: float = CANONICAL_FPS) -> None:
-        self.ratio = float(fps) / out_fps  # source frames per output frame
-        self.same = abs(self.ratio - 1.0) < 1e-9
-        self.n_src = 0  # source frames pushed
-        self.n_out = 0  # output frames made
-        self._last: np.ndarray | None = None  # (22, 3) the last source frame
-
-    def source_time(self, k: int) -> float:
-        """Fractional source frame of output frame k."""
-        return k * self.ratio
-
-    def pending(self, extra_src: int) -> int:
-        """How many output frames ``extra_src`` more source frames would complete."""
-        last = self.n_src + extra_src - 1
-        if last < 0:
-            return 0
-        return int(np.floor(last / self.ratio + 1e-6)) + 1 - self.n_out
-
-    def push(self, frames: np.ndarray) -> np.ndarray:
-        """Source frames (F, 22, 3) -> the output frames (K, 22, 3) they complete."""
-        f = len(frames)
-        if self.same:
-            self.n_src += f
-            self.n_out += f
-            return frames
-        base = self.n_src - 1 if self._last is not None else self.n_src  # source index of buf[0]
-        buf = frames if self._last is None else np.concatenate([self._last[None], frames])
-        self.n_src += f
-        k_end = self.n_out + self.pending(0)
-        ks = np.arange(self.n_out, k_end)
-        t = ks * self.ratio - base  # (K,) fractional index into buf
-        i0 = np.clip(np.floor(t + 1e-9).astype(np.int64), 0, max(len(buf) - 2, 0))
-        w = np.clip(t - i0, 0.0, 1.0)[:, None, None]
-        i1 = np.minimum(i0 + 1, len(buf) - 1)
-        out = (1.0 - w) * buf[i0] + w * buf[i1]  # (K, 22, 3)
-        self.n_out = k_end
-        self._last = np.array(frames[-1])
-        return out
-
-    def source_frame(self, k: np.ndarray) -> np.ndarray:
-        """The source frame each output frame k answers: round(k * fps / 20), within what arrived."""
-        return np.minimum(np.floor(np.asarray(k) * self.ratio + 0.5).astype(np.int64), max(self.n_src - 1, 0))
 
 
 assert NUM_JOINTS == len(JOINT_NAMES)

@@ -1,19 +1,22 @@
 """Inference API: content motion + style + body + alpha -> stylised motion on the target body.
 
 ``Stylizer`` wraps a ``MorphoStyle`` generator (paper Sec. 3) with everything inference needs:
-the backbone's feature Mean/Std, style presets (one code per style label), an LRU cache of style
-codes keyed by (reference, caption, checkpoint) and of bodies, and the conversions between joint
-positions and HumanML3D features. It is what ``morphostyle stylize`` and the runtime worker call.
+style presets (one code per style label), LRU caches (``model/infer/cache.py``) of style codes
+keyed by (reference, caption, checkpoint) and of bodies, and the conversions between joint
+positions and HumanML3D features. Feature Mean/Std have one source: the backbone's buffers
+(``feat_mean``, ``feat_std``), which ``normalize`` / ``denormalize`` use. It is what ``morphostyle
+stylize`` and the runtime worker call.
 
 Semantics (paper Sec. 3.4): content is stylised in windows of ``chunk`` = 196 feature rows; a
 longer clip is cut into windows that overlap by ``overlap`` rows, the windows of every request are
 run in *one* forward pass, and overlapping rows are cross-faded linearly in feature space. The
-whole clip is then recovered once from its features, so the output has one continuous root
-trajectory (no jump at window boundaries). The decoder is shape-conditioned, so its output is
-already on the target body; bone lengths are then made exact by replaying each bone's direction
-with the target's length, the clip is put on the floor (lowest joint at y = 0), and local
-rotations come from IK on the target skeleton with its branch directions fitted to the motion
-(``kinematics.fit_branch_rest``), so FK of the rotations gives the joints back.
+windowing, cross-fade and finishing are those of ``model/infer/windows.py``, shared with the
+runtime's streams: a clip is stylised exactly as a chunk-mode stream of it would be, with one
+continuous root trajectory (no jump at window boundaries). The decoder is shape-conditioned, so
+its output is already on the target body; bone lengths are then made exact by replaying each
+bone's direction with the target's length, local rotations come from IK on the target skeleton
+with its branch directions fitted to the motion (``kinematics.fit_branch_rest``), so FK of the
+rotations gives the joints back, and the clip is put on the floor (lowest joint at y = 0).
 
 alpha is the overall stylisation strength of MPSM (``c' = c + alpha g r(s)``): alpha = 0 is
 exactly the plain reconstruction on the target body, 1 the training strength, > 1 exaggerates.
@@ -23,7 +26,6 @@ Conventions: Y up, +Z forward, metres, 20 fps, quaternions (w, x, y, z).
 from __future__ import annotations
 
 import hashlib
-from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,12 +35,14 @@ import torch
 from morphostyle.errors import ConfigError, DataError
 from morphostyle.model.checkpoint import WEIGHTS_DIR
 from morphostyle.model.config import ModelConfig, get_config
+from morphostyle.model.infer import windows as W
+from morphostyle.model.infer.cache import LRU
 from morphostyle.model.nets.generator import MorphoStyle
 from morphostyle.model.nets.style import StyleCode
+from morphostyle.model.train.common import resolve_device
 from morphostyle.motion import features as F
 from morphostyle.motion.data.labels import STYLES
-from morphostyle.motion.kinematics import fit_branch_rest, inverse_kinematics
-from morphostyle.motion.skeleton import NUM_JOINTS, Skeleton
+from morphostyle.motion.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
 
 
 @dataclass(frozen=True)
@@ -76,39 +80,10 @@ class Stylized:
     alpha: float
 
 
-class _LRU(OrderedDict):
-    def __init__(self, size: int) -> None:
-        super().__init__()
-        self.size = size
-        self.hits = 0
-        self.misses = 0
-
-    def fetch(self, key):
-        if key in self:
-            self.move_to_end(key)
-            self.hits += 1
-            return self[key]
-        self.misses += 1
-        return None
-
-    def store(self, key, value) -> None:
-        self[key] = value
-        self.move_to_end(key)
-        while len(self) > self.size:
-            self.popitem(last=False)
-
-
-def _device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
 class Stylizer:
     """Stylise motion with a MorphoStyle generator (see the module docstring)."""
 
-    def __init__(self, model: MorphoStyle, mean: np.ndarray, std: np.ndarray,
-                 style_presets: dict[str, np.ndarray], checkpoint_id: str,
+    def __init__(self, model: MorphoStyle, style_presets: dict[str, np.ndarray], checkpoint_id: str,
                  config: StylizerConfig = StylizerConfig()) -> None:
         if config.chunk % model.cfg.downsample or config.overlap % model.cfg.downsample:
             raise ConfigError(f"chunk {config.chunk} and overlap {config.overlap} must be multiples of "
@@ -116,15 +91,24 @@ class Stylizer:
         if not 0 <= config.overlap < config.chunk:
             raise ConfigError(f"overlap {config.overlap} must be in [0, chunk {config.chunk})")
         self.config = config
-        self.device = _device(config.device)
+        self.device = resolve_device(config.device)
         self.model = model.to(self.device).eval()
-        self.mean = torch.as_tensor(np.asarray(mean, np.float32), device=self.device)  # (263,)
-        self.std = torch.as_tensor(np.asarray(std, np.float32), device=self.device)  # (263,)
         self.presets = {k: torch.as_tensor(np.asarray(v, np.float32), device=self.device)
                         for k, v in style_presets.items()}  # label -> (S,)
         self.checkpoint_id = checkpoint_id
-        self._styles = _LRU(config.style_cache)
-        self._bodies = _LRU(config.body_cache)
+        self.plan = W.WindowPlan.chunked(config.overlap, config.chunk)
+        self.styles: LRU[torch.Tensor] = LRU(config.style_cache)  # style codes by (reference, caption, checkpoint)
+        self.bodies: LRU[Body] = LRU(config.body_cache)  # bodies by spec
+
+    @property
+    def mean(self) -> torch.Tensor:
+        """Feature mean (263,): the backbone's buffer, the one source of the normalisation."""
+        return self.model.backbone.feat_mean
+
+    @property
+    def std(self) -> torch.Tensor:
+        """Feature std (263,): the backbone's buffer."""
+        return self.model.backbone.feat_std
 
     # ------------------------------------------------------------------------ construction
 
@@ -133,15 +117,15 @@ class Stylizer:
                   model_config: ModelConfig | None = None) -> Stylizer:
         """A randomly initialised generator of the same interface (for tests before training).
 
-        Mean/Std are identity and the style presets are seeded random codes, one per style label.
+        Mean/Std are identity (the backbone's initial buffers) and the style presets are seeded
+        random codes, one per style label.
         """
         cfg = model_config or get_config(config_name)
         torch.manual_seed(seed)
         model = MorphoStyle(cfg)
         gen = np.random.default_rng(seed)
         presets = {s: gen.normal(size=cfg.style_dim).astype(np.float32) for s in STYLES}
-        return cls(model, np.zeros(F.FEATURE_DIM, np.float32), np.ones(F.FEATURE_DIM, np.float32), presets,
-                   f"untrained-{cfg.name}-seed{seed}", config)
+        return cls(model, presets, f"untrained-{cfg.name}-seed{seed}", config)
 
     @staticmethod
     def resolve_checkpoint(weights: Path | str, name: str, base: Path | str = WEIGHTS_DIR) -> Path:
@@ -157,6 +141,11 @@ class Stylizer:
         A style-branch folder (only ``style.safetensors`` and ``presets.safetensors``, as the ablations
         in ``model/weights/ablations/`` are) takes the frozen backbone and alignment model from ``base``
         (the shipped weights); the style checkpoint's configuration must match that backbone's.
+
+        Feature Mean/Std come from the backbone's buffers only. A presets file also stores the
+        Mean/Std it was computed with (``__mean__``, ``__std__``, written by the style stage); they
+        must equal the backbone's, else the preset codes were encoded under another normalisation
+        and would be wrong here: that is a ``DataError``.
         """
         from safetensors.numpy import load_file
 
@@ -181,10 +170,18 @@ class Stylizer:
         model = MorphoStyle(style_ck.config, backbone=backbone, alignment=alignment)
         model.style.load_state_dict(style_ck.state, strict=True)
         arrays = load_file(str(weights / "presets.safetensors"))
-        mean, std = arrays.pop("__mean__"), arrays.pop("__std__")
+        stats = {"__mean__": backbone.feat_mean, "__std__": backbone.feat_std}
+        for name, buf in stats.items():
+            saved = arrays.pop(name, None)
+            if saved is not None and not np.array_equal(np.asarray(saved, np.float32), buf.detach().cpu().numpy()):
+                raise DataError(f"{weights / 'presets.safetensors'}: its {name.strip('_')} differs from the "
+                                f"backbone's ({frozen['backbone.safetensors']}); the presets were computed under "
+                                "another normalisation",
+                                "write the presets again with this backbone (the style stage does) or use the "
+                                "backbone they were made with")
         files = [frozen["backbone.safetensors"], frozen["alignment.safetensors"]] + [weights / n for n in own]
         ident = hashlib.sha256(b"".join(f.read_bytes()[:4096] for f in files)).hexdigest()[:12]
-        return cls(model, mean, std, arrays, f"{style_ck.config.name}-{ident}", config)
+        return cls(model, arrays, f"{style_ck.config.name}-{ident}", config)
 
     # ------------------------------------------------------------------------------ bodies
 
@@ -198,12 +195,22 @@ class Stylizer:
 
         return tuple(PRESETS)
 
-    def body(self, spec: str | np.ndarray | list[float] | Body) -> Body:
-        """A preset name, free text ("a 190 cm tall heavy man") or beta (6,) -> Body (cached)."""
+    def body(self, spec: str | np.ndarray | list[float] | Skeleton | Body) -> Body:
+        """A preset name, free text ("a 190 cm tall heavy man"), beta (6,) or a target skeleton on the
+        canonical topology (its offsets (22, 3), metres; the neutral beta conditions the decoder)
+        -> Body (cached)."""
         if isinstance(spec, Body):
             return spec
+        if isinstance(spec, Skeleton):
+            off = np.asarray(spec.offsets, np.float64)  # (22, 3)
+            key: object = ("skeleton", off.tobytes())
+            hit = self.bodies.get(key)
+            if hit is None:
+                hit = Body("skeleton", self.body("neutral").beta, Skeleton(JOINT_NAMES, PARENTS, off))
+                self.bodies.put(key, hit)
+            return hit
         key = spec if isinstance(spec, str) else np.asarray(spec, np.float64).round(6).tobytes()
-        hit = self._bodies.fetch(key)
+        hit = self.bodies.get(key)
         if hit is not None:
             return hit
         from morphostyle.motion.body.presets import PRESETS, as_beta, preset
@@ -221,7 +228,7 @@ class Stylizer:
         else:
             beta, label = as_beta(spec), "beta"
         body = Body(label, np.asarray(beta, np.float64), skeleton_for(beta), messages)
-        self._bodies.store(key, body)
+        self.bodies.put(key, body)
         return body
 
     # ------------------------------------------------------------------------------ styles
@@ -236,9 +243,18 @@ class Stylizer:
             return self.presets[style]
         ref = np.asarray(style, np.float32)
         key = (hashlib.sha256(ref.tobytes() + str(ref.shape).encode()).hexdigest(), caption, self.checkpoint_id)
-        hit = self._styles.fetch(key)
+        hit = self.styles.get(key)
         if hit is not None:
             return hit
+        s = self.encode_style(ref, caption)
+        self.styles.put(key, s)
+        return s
+
+    @torch.no_grad()
+    def encode_style(self, reference: np.ndarray, caption: str | None = None) -> torch.Tensor:
+        """A reference motion, joint positions (T, 22, 3) at 20 fps or raw features (T, 263), with an
+        optional caption -> its fused style code (S,), computed now (no cache; ``style_code`` caches)."""
+        ref = np.asarray(reference, np.float32)
         feats = self.features_of(ref) if ref.ndim == 3 else ref  # (T_s, 263)
         x_s = self.normalize(feats)[None]  # (1, T_s, 263)
         cap = None
@@ -246,12 +262,8 @@ class Stylizer:
             from morphostyle.model.nets.text_encoder import encode_texts
 
             cap = encode_texts([caption]).to(self.device)  # (1, 384)
-        with torch.no_grad():
-            code: StyleCode = self.model.encode_style(x_s, cap, drop=torch.zeros(1, dtype=torch.bool,
-                                                                                    device=self.device))
-        s = code.s[0].detach()
-        self._styles.store(key, s)
-        return s
+        code: StyleCode = self.model.encode_style(x_s, cap, drop=torch.zeros(1, dtype=torch.bool, device=self.device))
+        return code.s[0].detach()
 
     # ----------------------------------------------------------------------- feature helpers
 
@@ -275,12 +287,13 @@ class Stylizer:
     # --------------------------------------------------------------------------- stylising
 
     def windows(self, n: int) -> list[tuple[int, int]]:
-        """(start, stop) rows of the overlapping windows covering n rows (the last one may be short)."""
-        c, o = self.config.chunk, self.config.overlap
-        if n <= c:
-            return [(0, n)]
-        starts = list(range(0, n - c, c - o)) + [n - c]
-        return [(s, s + c) for s in sorted(set(starts))]
+        """(start, stop) rows of the overlapping windows covering n rows (the last one may be short):
+        the distinct windows of ``self.plan.clip_spans(n)``."""
+        out: list[tuple[int, int]] = []
+        for sp in self.plan.clip_spans(n):
+            if not sp.empty and (sp.start, sp.stop) not in out:
+                out.append((sp.start, sp.stop))
+        return out
 
     @torch.no_grad()
     def stylize_windows(self, windows: list[np.ndarray], styles: list[torch.Tensor], betas: list[np.ndarray],
@@ -314,52 +327,45 @@ class Stylizer:
             raise ConfigError(f"alpha must be in [0, {self.config.max_alpha}], got {alpha}")
         return a
 
+    def _run_spans(self, feats: np.ndarray, spans: list[W.Span], style: torch.Tensor, body: Body,
+                   alpha: float) -> list[np.ndarray]:
+        """Each span's stylised raw window (W_i, 263) of raw features (N, 263), in one forward pass
+        (a window planned twice, as the end-aligned last one can be, runs once)."""
+        wins = self.windows(len(feats))
+        outs = self.stylize_windows([feats[a:b] for a, b in wins], [style] * len(wins), [body.beta] * len(wins),
+                                    [alpha] * len(wins))
+        by_span = dict(zip(wins, outs, strict=True))
+        return [by_span.get((sp.start, sp.stop), np.zeros((0, F.FEATURE_DIM), np.float32)) for sp in spans]
+
     def stylize_features(self, feats: np.ndarray, style: torch.Tensor, body: Body, alpha: float) -> np.ndarray:
-        """Raw content features (N, 263), any N -> stylised raw features (N, 263), windows cross-faded."""
-        n = len(feats)
-        spans = self.windows(n)
-        outs = self.stylize_windows([feats[a:b] for a, b in spans], [style] * len(spans),
-                                    [body.beta] * len(spans), [alpha] * len(spans))
-        acc = np.zeros((n, F.FEATURE_DIM), np.float64)
-        weight = np.zeros((n, 1), np.float64)
-        o = self.config.overlap
-        for (a, b), out in zip(spans, outs, strict=True):
-            w = np.ones(b - a)
-            if a > 0 and o:
-                w[:o] = np.linspace(0.0, 1.0, o + 2)[1:-1]
-            if b < n and o:
-                w[-o:] = np.minimum(w[-o:], np.linspace(1.0, 0.0, o + 2)[1:-1])
-            acc[a:b] += out * w[:, None]
-            weight[a:b] += w[:, None]
-        return (acc / weight).astype(np.float32)
+        """Raw content features (N, 263), any N -> stylised raw features (N, 263), windows cross-faded
+        (``windows.stitch``)."""
+        spans = self.plan.clip_spans(len(feats))
+        return W.stitch(spans, self._run_spans(feats, spans, style, body, alpha)).astype(np.float32)
 
     def finish(self, feats: np.ndarray, body: Body, alpha: float) -> Stylized:
-        """Raw features on the target body -> joints with exact bone lengths, on the floor, + rotations.
+        """Raw features (N, 263) on the target body, as one block -> joints with exact bone lengths, on the
+        floor, + rotations (N + 1 frames; the rest's branch directions fitted to the whole clip).
 
         The joints returned are FK of the rotations on the fitted rest, so the two always agree (the
         branch joints are made rigid, as in every training clip)."""
-        from morphostyle.motion.kinematics import forward_kinematics
-        from morphostyle.motion.retarget import replay_directions
-
-        pos = F.recover_all_frames(feats)  # (T, 22, 3)
-        pos = replay_directions(pos, body.skeleton.bone_lengths, pos[:, 0])
-        rest = fit_branch_rest(pos, body.skeleton)
-        rot = inverse_kinematics(pos, rest)  # (T, 22, 4)
-        root = pos[:, 0].copy()
-        root[:, 1] -= pos[..., 1].min()
-        joints, _ = forward_kinematics(rot, root, rest.offsets, rest.parents)
-        joints[..., 1] -= joints[..., 1].min()
-        return Stylized(joints, rot, rest, feats, body, alpha)
+        rows = np.asarray(feats, np.float64)  # (N, 263)
+        lengths = np.broadcast_to(body.skeleton.bone_lengths, (len(rows), NUM_JOINTS))  # (N, 22)
+        done = W.place_on_floor(W.Finisher().block(rows, lengths, body.skeleton, final=True))
+        return Stylized(done.positions, done.rotations, done.rest, feats, body, alpha)
 
     def stylize(self, content: np.ndarray, style: str | np.ndarray, body: str | np.ndarray | Body = "neutral",
                 alpha: float | None = None, caption: str | None = None) -> Stylized:
-        """Content joint positions (T, 22, 3) at 20 fps + style + body + alpha -> ``Stylized``."""
+        """Content joint positions (T, 22, 3) at 20 fps + style + body + alpha -> ``Stylized``: windows,
+        cross-fade and finishing block by block exactly as a chunk-mode stream (``windows.finish_clip``)."""
         a = self.check_alpha(alpha)
         b = self.body(body)
         code = self.style_code(style, caption)
-        feats = self.features_of(content)
-        return self.finish(self.stylize_features(feats, code, b, a), b, a)
+        feats = self.features_of(content)  # (T - 1, 263)
+        spans = self.plan.clip_spans(len(feats))
+        rows, done = W.finish_clip(spans, self._run_spans(feats, spans, code, b, a), b.skeleton)
+        return Stylized(done.positions, done.rotations, done.rest, rows.astype(np.float32), b, a)
 
     def cache_stats(self) -> dict[str, int]:
-        return {"style_hits": self._styles.hits, "style_misses": self._styles.misses,
-                "body_hits": self._bodies.hits, "body_misses": self._bodies.misses}
+        return {"style_hits": self.styles.hits, "style_misses": self.styles.misses,
+                "body_hits": self.bodies.hits, "body_misses": self.bodies.misses}

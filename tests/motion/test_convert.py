@@ -10,8 +10,9 @@ import pytest
 
 from morphostyle.errors import ConfigError, DataError
 from morphostyle.motion.bvh import BVH, UNITS, parse_bvh, read_bvh, write_bvh
-from morphostyle.motion.convert import load_canonical, motion_stats, resample, to_canonical
+from morphostyle.motion.convert import load_canonical, motion_stats, to_canonical
 from morphostyle.motion.kinematics import forward_kinematics, inverse_kinematics
+from morphostyle.motion.resample import resample_local as resample
 from morphostyle.motion.rotations import qmul, qrot, yaw_quat
 from morphostyle.motion.skeleton import Skeleton, canonical_skeleton
 from morphostyle.paths import data_root

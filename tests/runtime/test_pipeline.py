@@ -8,12 +8,13 @@ import pytest
 import torch
 
 from morphostyle.motion.kinematics import forward_kinematics
+from morphostyle.motion.resample import Resampler
 from morphostyle.protocol.errors import ProtocolError
 from morphostyle.protocol.messages import Skeleton, Source, Style, Target, Window
 from morphostyle.runtime.banks import BodyBank, StyleBank
 from morphostyle.runtime.export import rest_offsets
 from morphostyle.runtime.pipeline import CHUNK, Params, StreamPipeline
-from morphostyle.runtime.source import Resampler, SourceConverter, rig_joint_names
+from morphostyle.runtime.source import SourceConverter, rig_joint_names
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,315 @@
+"""Windowing, cross-fade and finishing of stylised motion: the one implementation, used by the offline
+``Stylizer`` (``model/infer/stylizer.py``) and by every runtime stream (``runtime/pipeline.py``).
+
+Conventions. Motion is canonical: HumanML3D's 22-joint skeleton (``motion/skeleton.py``), Y up,
++Z forward, metres, 20 frames per second, quaternions (w, x, y, z). T frames have T - 1 feature
+rows (263 raw, de-normalised HumanML3D features, ``motion/features.py``); row r holds the step
+from frame r to frame r + 1, so a clip's (or stream's) last frame comes from its last row's joint
+velocities. Spans are half-open row ranges [start, stop) counted from the clip's (stream's) first
+row. Shapes: rows (N, 263); positions (N, 22, 3); local rotations (N, 22, 4) on a rest
+``Skeleton`` in the BVH convention (``motion/kinematics.py``); bone lengths (22,) or one set per
+frame (N, 22); yaw as HumanML3D's half angle (radians, integrated from channel 0).
+
+The steps, each its own function or class, in the order the motion goes through them:
+
+1. Plan (``WindowPlan``, ``Span``): the model windows of a clip or stream and, for each, the rows
+   it is the first to output. Chunk mode: windows of ``chunk`` rows every ``chunk - overlap``
+   rows; stream mode: a sliding window that ends ``lookahead`` rows after the ``hop`` rows it
+   emits. The last window of a finished clip is aligned to its end (``WindowPlan.final_span``).
+2. Cross-fade (``TailCrossFade``): the rows a window computed beyond the ones it emitted (its
+   ``overlap`` or ``lookahead`` rows) are faded linearly into the next window's first rows.
+   A parameter change is the other fade (``fade_weights``, ``mix``): the outputs of the old and the
+   new parameters are mixed row by row, and so are the bone lengths.
+3. Finish (``Finisher``), block by block, in order:
+   a. root: one continuous root trajectory across blocks (``recover_block``); a clip's last
+      frame from its last row's velocities (``extra_frame``);
+   b. exact bones: every bone keeps its recovered direction and gets the target body's length
+      (``motion.retarget.replay_directions``; per-frame lengths during a body fade);
+   c. rest: the target skeleton with its branch directions fitted to the first block
+      (``kinematics.fit_branch_rest``), then kept;
+   d. IK on that rest gives the local rotations (``solve_rotations``) and FK of them the output
+      positions (``pose``), so the two always agree (branch joints rigid, as in training clips);
+   e. floor: the lowest joint of the first block, before FK, is put at y = 0, then kept.
+4. Offline only (``place_on_floor``): a whole clip is moved so that its lowest joint over all its
+   frames is at y = 0, which a live stream cannot know in advance.
+
+Offline is a chunk-mode stream of the whole clip: ``Stylizer.stylize`` runs the spans, cross-fade
+and finishing that a chunk-mode ``StreamPipeline`` runs for the same rows (``finish_clip``), so the
+worker's output for a stream of a clip's features equals the offline result up to float rounding
+and the floor of step 4 (one vertical offset). A stream of *positions* has its features extracted
+per window (with some frames of past context, ``StreamPipeline.prepare``), which differs from a
+whole clip's features near window edges: HumanML3D features are not local in time (the heading is
+smoothed over +-80 frames; floor and facing are those of the extracted frames).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from morphostyle.motion import features as F
+from morphostyle.motion.kinematics import fit_branch_rest, forward_kinematics, inverse_kinematics
+from morphostyle.motion.retarget import replay_directions
+from morphostyle.motion.rotations import qinv, qnormalize, qrot
+from morphostyle.motion.skeleton import NUM_JOINTS, PARENTS, Skeleton
+
+# ------------------------------------------------------------------------------------ 1. plan
+
+
+@dataclass(frozen=True)
+class Span:
+    """One model window: rows [start, stop) go in, rows [emit_from, emit_to) are its output.
+
+    ``final``: the last window of a clip or stream (its output ends with the frame after its last
+    row). ``start == stop``: no window at all, only that last frame is left to output."""
+
+    start: int
+    stop: int
+    emit_from: int
+    emit_to: int
+    final: bool = False
+
+    @property
+    def empty(self) -> bool:
+        return self.start == self.stop
+
+
+@dataclass(frozen=True)
+class WindowPlan:
+    """Where the windows of a clip or stream lie (see the module docstring, step 1).
+
+    Window k emits rows [k hop, (k + 1) hop) and ends ``lookahead`` rows after them, starting at
+    most ``chunk`` rows before its end. Chunk mode is ``hop = chunk - overlap``, ``lookahead =
+    overlap``: every full window is exactly ``chunk`` rows and starts at its first emitted row.
+    """
+
+    chunk: int  # rows of a full window (the model's T)
+    hop: int  # rows each window emits
+    lookahead: int  # rows after the emitted ones a window sees; cross-faded into the next window
+
+    @classmethod
+    def chunked(cls, overlap: int, chunk: int) -> WindowPlan:
+        return cls(chunk, chunk - overlap, overlap)
+
+    @classmethod
+    def streaming(cls, hop: int, lookahead: int, chunk: int) -> WindowPlan:
+        return cls(chunk, hop, lookahead)
+
+    @property
+    def latency_frames(self) -> int:
+        """Frames from a row's arrival to the window that emits it (the last one) being complete."""
+        return self.hop + self.lookahead
+
+    def span(self, k: int) -> Span:
+        """Window k at full length."""
+        e = k * self.hop
+        stop = e + self.hop + self.lookahead
+        return Span(max(0, stop - self.chunk), stop, e, e + self.hop)
+
+    def final_span(self, k: int, rows: int) -> Span:
+        """The last window when the clip ends with ``rows`` rows and windows 0..k-1 went out: aligned
+        to the end and cut to what arrived; empty if every row went out already."""
+        a = k * self.hop
+        if rows <= a:
+            return Span(rows, rows, rows, rows, True)
+        return Span(max(0, rows - self.chunk), rows, a, rows, True)
+
+    def clip_spans(self, rows: int) -> list[Span]:
+        """Every window of a whole clip of ``rows`` rows, in order, as a stream of it plans them."""
+        spans, k = [], 0
+        while self.span(k).stop <= rows:
+            spans.append(self.span(k))
+            k += 1
+        last = self.final_span(k, rows)
+        if not last.empty or (spans and rows > 0):
+            spans.append(last)
+        return spans
+
+
+# ------------------------------------------------------------------------------- 2. cross-fade
+
+
+class TailCrossFade:
+    """The rows a window predicted beyond its emitted ones, faded linearly into the next window's."""
+
+    def __init__(self) -> None:
+        self.tail: np.ndarray | None = None  # (L, 263) raw rows computed beyond the last emitted row
+        self.tail_start = 0  # row index of tail[0]
+
+    def rows(self, span: Span, out: np.ndarray) -> np.ndarray:
+        """A window's output (W, 263) over ``span`` -> its emitted rows (emit_to - emit_from, 263)."""
+        a, b = span.emit_from, span.emit_to
+        rows = out[a - span.start : b - span.start].copy()  # (N, 263)
+        if self.tail is not None and len(self.tail):
+            t0 = self.tail_start
+            k = min(len(self.tail) - (a - t0), len(rows))
+            if k > 0:
+                w_new = np.linspace(0.0, 1.0, k + 2)[1:-1][:, None]  # (k, 1)
+                prev = self.tail[a - t0 : a - t0 + k]  # (k, 263)
+                rows[:k] = (1 - w_new) * prev + w_new * rows[:k]
+        self.tail = out[b - span.start :].copy() if b < span.stop else None
+        self.tail_start = b
+        return rows
+
+
+def fade_weights(start: int, length: int, a: int, b: int) -> np.ndarray:
+    """Weight (b - a,) of the new parameters for rows a..b-1 of a change fading in over rows
+    [start, start + length): 0 before, 1 after, linear inside."""
+    r = np.arange(a, b, dtype=np.float64)
+    return np.clip((r - start + 1) / (length + 1), 0.0, 1.0)
+
+
+def mix(old: np.ndarray, new: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Row-wise ``(1 - w) old + w new`` for arrays (N, ...) (one of them may be a single row) and
+    weights (N,)."""
+    wb = w.reshape((-1,) + (1,) * (max(np.ndim(old), np.ndim(new)) - 1))  # (N, 1, ...)
+    return (1 - wb) * old + wb * new
+
+
+# ---------------------------------------------------------------------------------- 3. finish
+
+
+def half_yaw_quat(half: np.ndarray | float) -> np.ndarray:
+    """HumanML3D's root yaw quaternion (..., 4) of half angles (...)."""
+    half = np.asarray(half, np.float64)
+    z = np.zeros_like(half)
+    return np.stack([np.cos(half), z, np.sin(half), z], -1)
+
+
+def recover_block(rows: np.ndarray, state: F.RootState) -> tuple[np.ndarray, np.ndarray, F.RootState]:
+    """Rows (N, 263) of a longer stream -> their frames' positions (N, 22, 3), half yaws (N,) and the
+    root state before the next row (one continuous root trajectory, ``features.recover_continuing``)."""
+    pos, after = F.recover_continuing(rows, state)  # (N, 22, 3)
+    half = state.half_yaw + np.concatenate([[0.0], np.cumsum(rows[:-1, 0])])  # (N,)
+    return pos, half, after
+
+
+def extra_frame(last_pos: np.ndarray, last_row: np.ndarray, last_half: float) -> tuple[np.ndarray, float]:
+    """The frame after a clip's last row: its position (22, 3) from the row's joint velocities (given
+    in the row's facing frame), and its half yaw."""
+    vel = last_row[F.VEL].reshape(NUM_JOINTS, 3)
+    pos = last_pos + qrot(np.broadcast_to(qinv(half_yaw_quat(last_half)), (NUM_JOINTS, 4)), vel)
+    return pos, float(last_half + last_row[0])
+
+
+def exact_bones(positions: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Positions (N, 22, 3) with every bone's direction and the lengths (N, 22) -> (N, 22, 3)."""
+    return replay_directions(positions, lengths, positions[:, 0])
+
+
+def solve_rotations(positions: np.ndarray, rest: Skeleton) -> np.ndarray:
+    """Local rotations (N, 22, 4), unit quaternions, of positions (N, 22, 3) on ``rest``."""
+    return qnormalize(inverse_kinematics(positions, rest))
+
+
+def pose(rotations: np.ndarray, root: np.ndarray, rest_dirs: Skeleton, lengths: np.ndarray) -> np.ndarray:
+    """FK of rotations (N, 22, 4) from root positions (N, 3) on ``rest_dirs``'s bone directions with
+    per-frame lengths (N, 22) -> joint positions (N, 22, 3)."""
+    unit = rest_dirs.offsets / np.maximum(rest_dirs.bone_lengths, 1e-12)[:, None]  # (22, 3)
+    offsets = unit[None] * lengths[:, :, None]  # (N, 22, 3) per-frame rest offsets
+    offsets[:, 0] = 0.0
+    joints, _ = forward_kinematics(rotations, root, offsets, PARENTS)
+    return joints
+
+
+@dataclass
+class Finished:
+    """Output frames of one block (N frames)."""
+
+    positions: np.ndarray  # (N, 22, 3) global joint positions, FK of ``rotations``
+    rotations: np.ndarray  # (N, 22, 4) local rotations on ``rest``
+    root: np.ndarray  # (N, 3) root positions (the floor applied)
+    half_yaw: np.ndarray  # (N,) HumanML3D's half-angle root yaw
+    rest: Skeleton  # the target skeleton with the stream's fitted branch directions
+
+    @property
+    def heading(self) -> np.ndarray:
+        """(N,) yaw about +Y in radians, 0 facing +Z, positive toward +X, in (-pi, pi]."""
+        return np.angle(np.exp(-2j * self.half_yaw))
+
+
+class Finisher:
+    """One clip's or stream's finishing state (see the module docstring, step 3): the root, the
+    fitted rest and the floor carry from block to block."""
+
+    def __init__(self) -> None:
+        self.root_state = F.RootState()
+        self.rest_dirs: Skeleton | None = None  # fitted to the first block, then kept
+        self.floor: float | None = None  # y of the first block's lowest joint, then kept
+        self.last: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None  # last frame, row, yaw, lengths
+
+    def block(self, rows: np.ndarray, lengths: np.ndarray, skeleton: Skeleton, final: bool) -> Finished:
+        """The next rows (N, 263) with their bone lengths (N, 22) on the target ``skeleton`` -> N frames,
+        N + 1 if ``final`` (the frame after the last row too)."""
+        pos, half, self.root_state = recover_block(rows, self.root_state)  # (N, 22, 3), (N,)
+        self.last = (pos[-1].copy(), rows[-1].copy(), float(half[-1]), lengths[-1].copy())
+        if final:
+            extra, h = extra_frame(pos[-1], rows[-1], half[-1])
+            pos = np.concatenate([pos, extra[None]])
+            half = np.concatenate([half, [h]])
+            lengths = np.concatenate([lengths, lengths[-1:]])
+        return self._finish(pos, half, lengths, skeleton)
+
+    def last_frame(self, skeleton: Skeleton) -> Finished:
+        """Only the frame after the last row (every row went out already in earlier blocks)."""
+        assert self.last is not None, "last_frame needs an earlier block"
+        pos, row, half, lengths = self.last
+        extra, h = extra_frame(pos, row, half)
+        return self._finish(extra[None], np.array([h]), lengths[None], skeleton)
+
+    def _finish(self, pos: np.ndarray, half: np.ndarray, lengths: np.ndarray, skeleton: Skeleton) -> Finished:
+        pos = exact_bones(pos, lengths)  # (N, 22, 3)
+        if self.rest_dirs is None:
+            self.rest_dirs = fit_branch_rest(pos, skeleton)
+        rest = self.rest_dirs.with_bone_lengths(skeleton.bone_lengths)
+        rot = solve_rotations(pos, rest)  # (N, 22, 4)
+        if self.floor is None:
+            self.floor = float(pos[..., 1].min())
+        root = pos[:, 0].copy()  # (N, 3)
+        root[:, 1] -= self.floor
+        return Finished(pose(rot, root, self.rest_dirs, lengths), rot, root, half, rest)
+
+
+# ----------------------------------------------------------------------------- 4. whole clips
+
+
+def place_on_floor(done: Finished) -> Finished:
+    """A whole clip moved vertically so that its lowest joint over all frames is at y = 0."""
+    dy = float(done.positions[..., 1].min())
+    positions, root = done.positions.copy(), done.root.copy()
+    positions[..., 1] -= dy
+    root[:, 1] -= dy
+    return Finished(positions, done.rotations, root, done.half_yaw, done.rest)
+
+
+def concat(blocks: Sequence[Finished]) -> Finished:
+    """Consecutive blocks of one clip -> one ``Finished`` (the rest of the last block)."""
+    return Finished(np.concatenate([b.positions for b in blocks]), np.concatenate([b.rotations for b in blocks]),
+                    np.concatenate([b.root for b in blocks]), np.concatenate([b.half_yaw for b in blocks]),
+                    blocks[-1].rest)
+
+
+def stitch(spans: Sequence[Span], outs: Sequence[np.ndarray]) -> np.ndarray:
+    """Window outputs (W_i, 263) over a clip's spans -> the clip's cross-faded rows (N, 263), float64."""
+    fade = TailCrossFade()
+    rows = [fade.rows(s, np.asarray(o, np.float64)) for s, o in zip(spans, outs, strict=True) if not s.empty]
+    return np.concatenate(rows) if rows else np.zeros((0, F.FEATURE_DIM))
+
+
+def finish_clip(spans: Sequence[Span], outs: Sequence[np.ndarray], skeleton: Skeleton) -> tuple[np.ndarray, Finished]:
+    """Window outputs over a whole clip's spans (``WindowPlan.clip_spans``) on the target ``skeleton``
+    -> the cross-faded rows (N, 263) and the finished clip (N + 1 frames), on the floor: what a
+    chunk-mode stream of the clip sends, block by block, then ``place_on_floor``."""
+    fade, fin = TailCrossFade(), Finisher()
+    rows, blocks = [], []
+    for span, out in zip(spans, outs, strict=True):
+        if span.empty:
+            blocks.append(fin.last_frame(skeleton))
+            continue
+        r = fade.rows(span, np.asarray(out, np.float64))  # (n, 263)
+        lengths = np.broadcast_to(skeleton.bone_lengths, (len(r), NUM_JOINTS))  # (n, 22)
+        rows.append(r)
+        blocks.append(fin.block(r, lengths, skeleton, span.final))
+    return np.concatenate(rows), place_on_floor(concat(blocks))
