@@ -97,3 +97,39 @@ def test_bad_arguments_give_clear_errors(st, walk):
 def test_text_bodies_resolve_through_s2fm(st):
     body = st.body("a 190 cm tall heavy man")
     assert body.skeleton.bone_lengths.sum() > st.body("neutral").skeleton.bone_lengths.sum()
+
+
+def test_mean_std_come_from_the_backbone_and_a_mismatching_presets_file_is_refused(tmp_path):
+    """A style-branch folder (style + presets) on the shipped backbone: presets without Mean/Std load
+    (the backbone's buffers are used), presets made under another normalisation are a DataError."""
+    import shutil
+
+    from safetensors.numpy import load_file, save_file
+
+    from morphostyle.model.checkpoint import WEIGHTS_DIR
+
+    arrays = load_file(str(WEIGHTS_DIR / "presets.safetensors"))
+    bare = {k: v for k, v in arrays.items() if not k.startswith("__")}
+    for name, content in (("bare", bare), ("other", {**arrays, "__std__": arrays["__std__"] * 1.01})):
+        folder = tmp_path / name
+        folder.mkdir()
+        shutil.copy(WEIGHTS_DIR / "style.safetensors", folder / "style.safetensors")
+        save_file(content, str(folder / "presets.safetensors"))
+    st = Stylizer.load(tmp_path / "bare", StylizerConfig(device="cpu"))
+    assert np.array_equal(st.mean.numpy(), arrays["__mean__"]) and np.array_equal(st.std.numpy(), arrays["__std__"])
+    assert st.mean is st.model.backbone.feat_mean  # one source: normalize() reads the backbone's buffer
+    with pytest.raises(DataError, match="another normalisation"):
+        Stylizer.load(tmp_path / "other", StylizerConfig(device="cpu"))
+
+
+def test_one_bounded_cache_per_kind():
+    from morphostyle.motion.skeleton import Skeleton, canonical_skeleton
+
+    st = Stylizer.untrained(seed=0, config=StylizerConfig(body_cache=2))
+    for spec in ("tall", "child", "tall", "neutral", "child"):
+        st.body(spec)
+    assert len(st.bodies) == 2 and st.cache_stats()["body_hits"] == 1  # the second "tall" only
+    sk = canonical_skeleton()
+    a = st.body(Skeleton(sk.names, sk.parents, sk.offsets * 1.1))  # a target skeleton is a body spec too
+    assert st.body(Skeleton(sk.names, sk.parents, sk.offsets * 1.1)) is a and a.label == "skeleton"
+    assert np.allclose(a.skeleton.bone_lengths, sk.bone_lengths * 1.1)
