@@ -19,6 +19,7 @@ COMMAND_MODULES: list[str] = [
     "morphostyle.motion.data.cli",
     "morphostyle.model.body_cli",
     "morphostyle.viewer.cli",
+    "morphostyle.model.train.cli",
     "morphostyle.model.infer.cli",
     "morphostyle.model.infer.onnx_export",
     "morphostyle.runtime.cli",

@@ -56,12 +56,14 @@ the conformance sample, the result is bit-for-bit HumanML3D's.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from morphostyle.motion.rotations import _ns, qbetween, qfix, qinv, qmul, qrot, quat_to_cont6d
+from morphostyle.motion.rotations import qbetween, qfix, qinv, qmul, qrot, quat_to_cont6d
 from morphostyle.motion.skeleton import (
     BONE_LENGTHS,
     FACE_JOINTS,
@@ -256,6 +258,21 @@ def extract_features(
 
 
 # ------------------------------------------------------------------------------------- recovery
+
+_NP_OPS = SimpleNamespace(stack=np.stack, cat=np.concatenate, cos=np.cos, sin=np.sin, zeros_like=np.zeros_like)
+
+
+@cache
+def _torch_ops() -> SimpleNamespace:
+    import torch  # only reached with a tensor, so torch is installed
+
+    return SimpleNamespace(stack=torch.stack, cat=torch.cat, cos=torch.cos, sin=torch.sin, zeros_like=torch.zeros_like)
+
+
+def _ns(x: Array) -> SimpleNamespace:
+    """numpy's functions for an array, torch's for a tensor (called with the axis positionally)."""
+    return _NP_OPS if isinstance(x, np.ndarray) else _torch_ops()
+
 
 def _cumsum(x: Array, dim: int) -> Array:
     return np.cumsum(x, axis=dim) if isinstance(x, np.ndarray) else x.cumsum(dim)

@@ -38,7 +38,7 @@ one() {
         local step out
         step=$(basename "$snap"); out=$run/val-$step
         [ -f "$out/report.json" ] && continue
-        $PY -m morphostyle.model.eval.parts --parts sra --split val --weights "$snap" --alphas 0.5 1 \
+        $PY -m morphostyle.cli eval --parts sra --split val --weights "$snap" --alphas 0.5 1 \
             --out "$out" --threads "$THREADS" ${EVAL_EXTRA:-} >> "$run/eval.out" 2>&1
     done
     echo "experiment $name: done ($run)"

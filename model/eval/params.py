@@ -4,7 +4,7 @@
 frozen parameter counts of every module of the generator (backbone parts, alignment model, each
 style-branch part) and of the three classifiers. The paper reports about 4.25 M parameters for the
 style branch in its configuration; its per-module numbers do not follow from the layer sizes it
-states (issue 4, note a), so we build the stated layers and report what they count.
+states, so we build the stated layers and report what they count.
 """
 
 from __future__ import annotations

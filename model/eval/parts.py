@@ -1,29 +1,33 @@
-"""The issue's numbers on the test split, measured from the shipped checkpoints (issue 4 items 2, 3 and bars).
+"""Checks of the model's parts on one split, measured from a checkpoint folder (``morphostyle eval --parts``).
 
-``python -m morphostyle.model.eval.parts [--weights model/weights] [--out runs/report] [--parts ...]``
-prints and writes (``<out>/report.json``) each part:
+``morphostyle eval --parts [backbone aux sra bvh] [--split test] [--weights model/weights] [--alphas 0 0.5 1]
+[--out runs/report]`` (no part named: all four) runs ``run_parts``, which prints each part and writes
+``<out>/report.json`` (parts already there from an earlier run are kept):
 
 * ``backbone``: reconstruction MPJPE (mm, root-relative and global), bone-length error against the
   target body (cm), codebook perplexity and fraction of the 1,000 codes used, on the first 196 rows
-  of every test clip on every pool body (shorter clips edge-padded, padded rows not counted);
-* ``aux``: alignment R@1/R@3 (groups of 32) and the test accuracies of style classifiers A, B and
-  the content classifier (every test clip on every pool body);
-* ``sra``: for each labelled test clip (first <= 196 rows, on its first sampled pool body) and each
+  of every clip of the split on every pool body (shorter clips edge-padded, padded rows not counted);
+* ``aux``: alignment R@1/R@3 (groups of 32) and the accuracies of style classifiers A, B and the
+  content classifier (every clip of the split on every pool body);
+* ``sra``: for each labelled clip (first <= 196 rows, on its first sampled pool body) and each
   requested style y != its own, the rate at which style classifier B (never used in training) assigns
-  y to the output at alpha in {0, 0.5, 1}, and the content classifier's accuracy on those outputs;
-  alpha = 0 is the un-stylised reconstruction, so its rate is the baseline; also the decoder's
+  y to the output at each alpha (default 0, 0.5, 1), and the content classifier's accuracy on those
+  outputs; alpha = 0 is the un-stylised reconstruction, so its rate is the baseline; also the decoder's
   bone-length MAE against the target body (cm, before the Stylizer makes bones exact). With
   ``--split val --weights FOLDER`` it compares style-branch runs without touching the test split (a
   FOLDER holding only a run's ``style`` and ``presets`` takes the rest from the shipped weights);
-* ``bvh``: ``morphostyle stylize`` of a real Bandai test walk with every style preset onto the
-  ``child`` and ``tall`` bodies; each BVH is read back with the motion core and checked for the
-  target bone lengths (max error, mm) and feet on the floor (lowest foot height over the clip, and
-  the median over frames of the lower foot's height, cm).
+* ``bvh``: a real Bandai test walk stylised (``Stylizer.stylize``, alpha 1) with every style preset onto
+  the ``child`` and ``tall`` bodies and written as a BVH of the target skeleton (``motion.bvh``), as
+  ``morphostyle stylize`` writes it; each BVH is read back with the motion core and checked for the
+  target bone lengths (max error, mm) and feet on the floor (lowest foot height over the clip, and the
+  median over frames of the lower foot's height, cm).
+
+The backbone, aux and sra parts always run on the split given (``test`` by default); ``bvh`` always uses
+a test walk.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -31,18 +35,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from morphostyle.model.checkpoint import WEIGHTS_DIR, load_module
+from morphostyle.canonical import FPS
+from morphostyle.model.checkpoint import load_module
 from morphostyle.model.infer.stylizer import Stylizer
-from morphostyle.model.train.common import CAPTIONS_CACHE, DEFAULT_CACHE, DEFAULT_PAIRS
+from morphostyle.model.train.common import CAPTIONS_CACHE
 from morphostyle.model.train.data import EVAL_WINDOW, PairPool, WindowData, caption_embeddings, load_clips
 from morphostyle.motion.data.dataset import ClipCache
 from morphostyle.motion.data.labels import STYLES
-from morphostyle.paths import data_root, runs_dir
 
 PARTS = ("backbone", "aux", "sra", "bvh")
+BVH_BODIES = ("child", "tall")
 
 
-def test_data(cache: ClipCache, pool: PairPool, split: str = "test") -> WindowData:
+def split_data(cache: ClipCache, pool: PairPool, split: str = "test") -> WindowData:
+    """Every clip of ``split`` with its pool bodies, normalised with the cache's train Mean/Std."""
     return WindowData(load_clips(cache, pool, cache.split(split)), *cache.stats())
 
 
@@ -103,7 +109,7 @@ def report_sra(weights: Path, data: WindowData, alphas: tuple[float, ...] = (0.0
                                           [data.clips[i].betas[1] for i, _ in chunk], [alpha] * len(chunk))
             for (i, y), o in zip(chunk, outs, strict=True):
                 n = max(4, len(o) - len(o) % 4)
-                x = st.normalize(o[:n])[None]
+                x = st.normalize(o[:n])[None]  # (1, n, 263)
                 pb = int(clf_b(x).argmax(1))
                 hits += pb == y
                 own_style += pb == data.style[i]
@@ -128,76 +134,64 @@ def find_walk(cache: ClipCache) -> dict:
 
 
 def report_bvh(weights: Path, cache: ClipCache, out_dir: Path, data_root: Path) -> dict:
-    from morphostyle.cli import main as cli_main
     from morphostyle.motion.body.presets import preset
     from morphostyle.motion.body.shape_model import skeleton_for
-    from morphostyle.motion.bvh import read_bvh
+    from morphostyle.motion.bvh import BVH, read_bvh, write_bvh
+    from morphostyle.motion.convert import load_canonical
     from morphostyle.motion.retarget import FOOT_JOINTS
     from morphostyle.motion.skeleton import bone_lengths_of
 
     walk = find_walk(cache)
     source = f"{data_root / walk['archive']}::{walk['member']}"
     st = Stylizer.load(weights)
+    content = load_canonical(source).positions  # (T, 22, 3)
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
-    for body in ("child", "tall"):
+    for body in BVH_BODIES:
         skel = skeleton_for(preset(body))
         target, names = skel.bone_lengths, skel.names
         for style in st.presets:
             path = out_dir / f"walk_{style}_{body}.bvh"
-            rc = cli_main(["stylize", source, "--style", style, "--body", body, "--alpha", "1.0",
-                           "--weights", str(weights), "-o", str(path)])
+            res = st.stylize(content, style, body, 1.0)
+            write_bvh(path, BVH.from_skeleton(res.rest, res.rotations, res.joints[:, 0], fps=FPS))
             bvh = read_bvh(path, units="m").reordered(names)  # the canonical joint order
             pos, _ = bvh.global_positions()  # (T, 22, 3)
             bone_err = float(np.abs(bone_lengths_of(pos, bvh.parents)[:, 1:] - target[1:]).max())
             feet = pos[:, list(FOOT_JOINTS), 1]  # (T, 4)
-            rows.append({"style": style, "body": body, "rc": rc, "frames": int(len(pos)),
+            rows.append({"style": style, "body": body, "frames": int(len(pos)),
                          "bone_err_max_mm": bone_err * 1000, "lowest_foot_cm": float(feet.min() * 100),
                          "median_lower_foot_cm": float(np.median(feet.min(axis=1)) * 100)})
     return {"clip": walk["clip_id"], "source": source, "files": len(rows),
             "bone_err_max_mm": max(r["bone_err_max_mm"] for r in rows),
             "lowest_foot_cm_range": [min(r["lowest_foot_cm"] for r in rows), max(r["lowest_foot_cm"] for r in rows)],
-            "median_lower_foot_cm_max": max(r["median_lower_foot_cm"] for r in rows),
-            "all_rc_zero": all(r["rc"] == 0 for r in rows), "rows": rows}
+            "median_lower_foot_cm_max": max(r["median_lower_foot_cm"] for r in rows), "rows": rows}
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m morphostyle.model.eval.parts", description=__doc__.split("\n")[0])
-    ap.add_argument("--weights", default=str(WEIGHTS_DIR))
-    ap.add_argument("--cache", default=str(DEFAULT_CACHE))
-    ap.add_argument("--pairs", default=str(DEFAULT_PAIRS))
-    ap.add_argument("--data", default=str(data_root()))
-    ap.add_argument("--out", default=str(runs_dir("report")))
-    ap.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
-    ap.add_argument("--split", default="test", choices=("train", "val", "test"),
-                    help="split of the backbone/aux/sra parts (val: to compare runs, keeping test for the report)")
-    ap.add_argument("--alphas", nargs="+", type=float, default=[0.0, 0.5, 1.0], help="sra: alphas")
-    ap.add_argument("--threads", type=int, default=2)
-    args = ap.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    weights, out = Path(args.weights), Path(args.out)
+def run_parts(parts: list[str], weights: Path, cache: ClipCache, pool: PairPool, data_root: Path, out: Path,
+              split: str = "test", alphas: tuple[float, ...] = (0.0, 0.5, 1.0)) -> dict:
+    """Run ``parts`` in order, printing each and rewriting ``out/report.json`` after each; returns the report."""
     out.mkdir(parents=True, exist_ok=True)
-    cache, pool = ClipCache(args.cache), PairPool(args.pairs)
-    data = test_data(cache, pool, args.split) if set(args.parts) & {"backbone", "aux", "sra"} else None
+    data = split_data(cache, pool, split) if set(parts) & {"backbone", "aux", "sra"} else None
     path = out / "report.json"
     result = json.loads(path.read_text()) if path.exists() else {}
-    for part in args.parts:
+    for part in parts:
         t0 = time.perf_counter()
         if part == "backbone":
             r = report_backbone(weights, data)
         elif part == "aux":
             r = report_aux(weights, data)
         elif part == "sra":
-            r = report_sra(weights, data, tuple(args.alphas))
+            r = report_sra(weights, data, tuple(alphas))
         else:
-            r = report_bvh(weights, cache, out / "bvh", Path(args.data))
+            r = report_bvh(weights, cache, out / "bvh", data_root)
         r["seconds"] = round(time.perf_counter() - t0, 1)
-        r["split"] = args.split
+        r["split"] = split
         result[part] = r
         print(json.dumps({part: {k: v for k, v in r.items() if k != "rows"}}, indent=1, default=float))
         path.write_text(json.dumps(result, indent=1, default=float))
-    return 0
+    return result
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit("python -m morphostyle.model.eval.parts is now 'morphostyle eval --parts [PART ...]' "
+                     "(same options; see morphostyle eval --help)")

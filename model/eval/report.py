@@ -6,9 +6,9 @@ contact vs non-contact, routed-joint frequencies per style). Tables follow the p
 apply: the methods side by side (SRA with every judge, content accuracy, FID, diversity,
 R-precision, skating, shape), the per-body-preset table (the paper's Table S6), the shape response
 (beta-swap, beta-corr), the alpha sweep, efficiency (parameters, FLOPs, latency) and the analysis
-(gate, routing, t-SNE). The paper's figures that we know (stated in the issue and design) are put
-beside ours with their source; where we do not know one we say so. The bars of issue 5 are checked
-from the numbers, never typed in.
+(gate, routing, t-SNE). The paper's figures that we know (``PAPER``) are put beside ours with their
+source; where we do not know one we say so. The acceptance bars (``bars``) are checked from the numbers,
+never typed in.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Auxiliary stage: the alignment model, style classifiers A and B and the content classifier (issue 4 item 3).
+"""Auxiliary stage: the alignment model, style classifiers A and B and the content classifier.
 
 Four models trained one after the other in one run folder (``<run>/<kind>/`` holds each one's log
 and resume state; ``<run>/<kind>.safetensors`` the final checkpoint with its test metrics). All see

@@ -1,4 +1,4 @@
-"""Backbone stage: the shape-conditioned FSQ-VAE trained on shape-paired windows (issue 4 item 2).
+"""Backbone stage: the shape-conditioned FSQ-VAE trained on shape-paired windows.
 
 Every batch is ``data.WindowData.sample``: random crops (``--window`` rows, 64 by default) of every
 train clip of every dataset and style (so the codebook covers stylised motion), a random pool body,

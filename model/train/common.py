@@ -1,15 +1,15 @@
-"""Training runs of every stage and the ``morphostyle train`` command (issue 4 item 5).
+"""What every training stage shares: run settings, the run folder, optimiser state, per-step seeding.
 
-``morphostyle train pairs | backbone | aux | style --config small|paper [--out runs/<name>]
-[--steps N] [--resume]``. A run folder holds ``log.jsonl`` (one JSON object per logged step and per
-validation), ``last/`` (the resume state: each trained module as a safetensors checkpoint, each
-optimiser's tensors as safetensors with its non-tensor state in ``state.json``; never pickle) and,
-when the stage ends, the final checkpoints ``<kind>.safetensors`` with the validation metrics,
-the data fingerprint and the code revision in their metadata. Determinism: the batch of step s comes
-from ``numpy.random.default_rng([seed, stream, s])`` and the torch RNG (dropout, style dropout) is
-re-seeded from (seed, s) before every step, so a run resumed from step k continues bit-exactly as if
-it had never stopped, and two runs with the same seed give the same weights on CPU. CUDA is used
-when present (bfloat16 autocast there only); on CPU training uses ``--threads`` (default 2) threads.
+The ``morphostyle train`` command that drives the stages is ``model/train/cli.py``. A run folder holds
+``log.jsonl`` (one JSON object per logged step and per validation), ``last/`` (the resume state: each
+trained module as a safetensors checkpoint, each optimiser's tensors as safetensors with its non-tensor
+state in ``state.json``; never pickle) and, when the stage ends, the final checkpoints
+``<kind>.safetensors`` with the validation metrics, the data fingerprint and the code revision in their
+metadata. Determinism: the batch of step s comes from ``numpy.random.default_rng([seed, stream, s])``
+and the torch RNG (dropout, style dropout) is re-seeded from (seed, s) before every step, so a run
+resumed from step k continues bit-exactly as if it had never stopped, and two runs with the same seed
+give the same weights on CPU. CUDA is used when present (bfloat16 autocast there only); on CPU training
+uses ``--threads`` (default 2) threads.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from torch import nn
 
 from morphostyle.errors import ConfigError, DataError
 from morphostyle.model.checkpoint import load_checkpoint, save_checkpoint
-from morphostyle.model.config import ModelConfig, OptimConfig, get_config
+from morphostyle.model.config import ModelConfig, OptimConfig
 from morphostyle.paths import cache_dir, runs_dir
 
 DEFAULT_CACHE = cache_dir("clips")
@@ -217,89 +217,6 @@ def split_clips(cache, name: str, limit: int) -> list[dict]:
     return clips
 
 
-# ------------------------------------------------------------------------------- command
-
-def _settings(args) -> TrainSettings:
-    fields = TrainSettings.__dataclass_fields__
-    values = {k: v for k, v in vars(args).items() if k in fields and v is not None}
-    values["progress"] = not args.no_progress
-    return TrainSettings(stage=args.stage, **{k: v for k, v in values.items() if k != "stage"})
-
-
-def _run(args) -> int:
-    torch.set_num_threads(max(1, args.threads))
-    if args.stage == "pairs":
-        from morphostyle.model.train.data import PoolConfig, build_pair_pool
-
-        build_pair_pool(args.cache, args.pairs, PoolConfig(), jobs=args.jobs, progress=not args.no_progress)
-        return 0
-    cfg = override_config(get_config(args.config), args.set or [])  # clear errors for bad names/keys
-    s = _settings(args)
-    if args.stage == "backbone":
-        from morphostyle.model.train.backbone import train_backbone as fn
-    elif args.stage == "aux":
-        from morphostyle.model.train.aux import train_aux as fn
-    else:
-        from morphostyle.model.train.style import train_style as fn
-    fn(s, resume=args.resume, model_config=cfg)
-    return 0
-
-
-def override_config(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:
-    """Apply ``section.key=value`` overrides (values parsed as JSON, else taken as strings).
-
-    Unknown sections or keys and ill-typed values raise ``ConfigError`` (``config.from_dict``).
-    """
-    from morphostyle.errors import ConfigError
-
-    if not assignments:
-        return cfg
-    data = cfg.to_dict()
-    for item in assignments:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--set {item!r} is not KEY=VALUE", "e.g. --set loss.w_style=0.5")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        node = data
-        *path, last = key.split(".")
-        for part in path:
-            if not isinstance(node.get(part), dict):
-                raise ConfigError(f"--set {key}: no config section {part!r}", "see model/config.py")
-            node = node[part]
-        if last not in node:
-            raise ConfigError(f"--set {key}: unknown key {last!r}", f"known: {', '.join(sorted(node))}")
-        node[last] = value
-    return ModelConfig.from_dict(data)
-
-
 def register(sub) -> None:
-    p = sub.add_parser("train", help="train the backbone, the auxiliary models or the style branch",
-                       description="Train one MorphoStyle stage (pairs = build the shape-pair pool first).")
-    p.add_argument("stage", choices=["pairs", "backbone", "aux", "style"])
-    p.add_argument("--config", default="small", help="model configuration: small | paper")
-    p.add_argument("--out", help="run folder (default runs/<stage>-<config>)")
-    p.add_argument("--steps", type=int, help="optimisation steps (per model for aux)")
-    p.add_argument("--batch", type=int, help="batch size (default: the config's)")
-    p.add_argument("--window", type=int, help="training window rows (default 64)")
-    p.add_argument("--lr", type=float, help="peak learning rate (default: the config's)")
-    p.add_argument("--warmup", type=int, help="warm-up steps (default: min(config's, steps // 10))")
-    p.add_argument("--seed", type=int)
-    p.add_argument("--val-every", dest="val_every", type=int)
-    p.add_argument("--save-every", dest="save_every", type=int)
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--cache", default=str(DEFAULT_CACHE), help="clip cache (morphostyle data build)")
-    p.add_argument("--pairs", default=str(DEFAULT_PAIRS), help="shape-pair pool (morphostyle train pairs)")
-    p.add_argument("--weights", help="style stage: folder with backbone/alignment/classifier checkpoints")
-    p.add_argument("--snapshot-every", dest="snapshot_every", type=int,
-                   help="style stage: keep the style branch and presets every N steps in <run>/snapshots/<step>/ "
-                        "(learning curves: morphostyle eval --parts sra --split val --weights <run>/snapshots/<step>)")
-    p.add_argument("--jobs", type=int, default=2, help="pairs: worker processes")
-    p.add_argument("--resume", action="store_true", help="continue from the run folder's last state")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set loss.w_style=0.5 (repeatable; stored in the checkpoint)")
-    p.set_defaults(func=_run)
+    """Transitional no-op: ``morphostyle train`` is registered by ``model.train.cli``. Kept only while
+    ``model/infer/cli.py`` still calls it; delete it together with that call."""

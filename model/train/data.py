@@ -128,7 +128,8 @@ def build_pair_pool(cache_dir: Path | str, out: Path | str, cfg: PoolConfig = Po
     if index.exists() and json.loads(index.read_text()) != meta:
         raise DataError(f"{out} holds a pair pool of another cache or configuration",
                         "delete the folder or choose another --pairs")
-    index.write_text(json.dumps(meta, indent=1))
+    if not index.exists():  # an existing index is this one (checked above): never rewritten under a reader
+        index.write_text(json.dumps(meta, indent=1))
     clips = [c for c in cache.clips if clip_ids is None or c["clip_id"] in clip_ids]
     todo = [c for c in clips if not _pool_path(out, c["clip_id"]).exists()]
     bar = tqdm(total=len(todo), desc="pair pool", unit="clip", disable=not progress)

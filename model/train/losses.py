@@ -40,7 +40,7 @@ _CHILD = torch.arange(1, len(PARENTS))  # (21,)
 _PARENT = torch.tensor(PARENTS[1:])  # (21,)
 
 
-def _masked_mean(per_sample: Tensor, mask: Tensor | None) -> Tensor:
+def masked_mean(per_sample: Tensor, mask: Tensor | None) -> Tensor:
     """Mean of (B,) values over mask (B,) bool; 0 (keeping the graph) if the mask is empty."""
     if mask is None:
         return per_sample.mean()
@@ -56,7 +56,7 @@ def l1_per_sample(a: Tensor, b: Tensor) -> Tensor:
 def reconstruction_loss(x_hat: Tensor, x_star: Tensor, c_prime: Tensor, c_star: Tensor, w_code: float,
                         mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """L_rec terms: feature L1 and code L1, each averaged over samples with ``mask``."""
-    return _masked_mean(l1_per_sample(x_hat, x_star), mask), w_code * _masked_mean(l1_per_sample(c_prime, c_star), mask)
+    return masked_mean(l1_per_sample(x_hat, x_star), mask), w_code * masked_mean(l1_per_sample(c_prime, c_star), mask)
 
 
 def supcon(z: Tensor, labels: Tensor, tau: float, valid: Tensor | None = None) -> Tensor:

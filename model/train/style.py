@@ -1,4 +1,4 @@
-"""Style stage: the MorphoStyle style branch on style pairs, frozen backbone and auxiliaries (issue 4 item 4).
+"""Style stage: the MorphoStyle style branch on style pairs, frozen backbone and auxiliaries.
 
 How a batch is formed (``StylePairs``; ``data.py`` states the rule): half the rows take their
 content from the labelled Bandai clips, half from CMU (the paper mixes its labelled style data and
@@ -27,7 +27,7 @@ import torch
 from morphostyle.errors import DataError
 from morphostyle.model.checkpoint import WEIGHTS_DIR, load_module, save_checkpoint
 from morphostyle.model.config import ModelConfig, get_config
-from morphostyle.model.nets.generator import MorphoStyle, StyleBatch, StyleTrainer
+from morphostyle.model.nets.generator import MorphoStyle
 from morphostyle.model.train.common import (
     CAPTIONS_CACHE,
     Run,
@@ -51,6 +51,7 @@ from morphostyle.model.train.data import (
     style_grid,
     take_number,
 )
+from morphostyle.model.train.style_step import StyleBatch, StyleTrainer
 from morphostyle.motion.data.labels import STYLES
 
 DEFAULT_STEPS = {"small": 1500, "paper": 30_000}

@@ -3,7 +3,9 @@ generator (independent of trained weights). The tests build what they need from 
 temporary folder: the index of every clip (from the archives' listings, no conversion) and a cache and
 pair pool of the test split plus a few train clips, with the splits of the full cache."""
 
+import fcntl
 import json
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,8 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from morphostyle.model.eval import evaluate as E
+from morphostyle.model.eval import evalset as E
+from morphostyle.model.eval.evaluate import run_evaluation
 from morphostyle.model.eval.judges import StatsJudge, assign_folds, clip_statistics, content_family
+from morphostyle.motion.data.labels import STYLES
 
 REPO = Path(__file__).resolve().parents[2]
 TRAIN_PER_DATASET = 8  # labelled train clips per Bandai dataset in the test cache (the judges' data)
@@ -27,18 +31,31 @@ def index(shared_data):
 
 
 @pytest.fixture(scope="module")
-def built(shared_data, index, tmp_path_factory):
-    """A cache and a one-body pair pool of every test clip and a few labelled train clips."""
+def built(shared_data, index, tmp_path_factory, request):
+    """A cache and a one-body pair pool of every test clip and a few labelled train clips.
+
+    The conversion is the slow part of this file (about a minute), so the folder is kept between runs in
+    pytest's cache (``.pytest_cache/d/eval-data``; a temporary folder under ``-p no:cacheprovider``). Both
+    builds are incremental and checked: a clip is converted again when its source or the cache version
+    changes, and a pool of another cache is rebuilt. Everything computed from them is computed every run."""
+    from morphostyle.errors import DataError
     from morphostyle.model.train.data import PoolConfig, build_pair_pool
     from morphostyle.motion.data.dataset import build_cache
 
-    root = tmp_path_factory.mktemp("evaldata")
+    store = getattr(request.config, "cache", None)
+    root = store.mkdir("eval-data") if store is not None else tmp_path_factory.mktemp("evaldata")
     ids = [c["clip_id"] for c in index.split("test")]
     for ds in ("bandai-1", "bandai-2"):
         train = sorted(c["clip_id"] for c in index.split("train") if c["dataset"] == ds and c["style"])
         ids += train[:TRAIN_PER_DATASET]
-    build_cache(shared_data, root / "clips", jobs=2, progress=False, only=ids)
-    build_pair_pool(root / "clips", root / "pairs", PoolConfig(bodies=1), jobs=2, progress=False)
+    with open(root / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another pytest of this checkout may be building the same folder
+        build_cache(shared_data, root / "clips", jobs=2, progress=False, only=ids)
+        try:
+            build_pair_pool(root / "clips", root / "pairs", PoolConfig(bodies=1), jobs=2, progress=False)
+        except DataError:  # a pool of an earlier cache: build it again
+            shutil.rmtree(root / "pairs")
+            build_pair_pool(root / "clips", root / "pairs", PoolConfig(bodies=1), jobs=2, progress=False)
     return root
 
 
@@ -125,7 +142,7 @@ def tiny_report(cache, built, tmp_path_factory):
                   lco_folds=2, lco_steps=2, judge_clip_limit=3, judge_cache="", references=str(tmp / "refs"),
                   label_map=str(tmp / "labels.json"), ablations=(("seed-1", str(abl)),),
                   cache=str(built / "clips"), pairs=str(built / "pairs"))
-    results = E.run_evaluation(st, cfg, REPO / "model" / "weights", untrained=True)
+    results = run_evaluation(st, cfg, REPO / "model" / "weights", untrained=True)
     from morphostyle.model.eval.efficiency import efficiency
 
     long = [c for c in cache.split("test") if c["frames"] > 200]
@@ -205,7 +222,7 @@ def test_leave_content_out_judge_training_is_seeded(cache, built):
 
 
 def test_report_sra_counts_one_hit_per_clip_at_alpha_zero(cache, built):
-    """``model.report``'s SRA part on the shipped weights: at alpha 0 every requested style gets the same
+    """``morphostyle eval --parts sra`` on the shipped weights: at alpha 0 every requested style gets the same
     reconstruction, so B can name at most one requested style per clip; the decoder bone error is measured."""
     from morphostyle.model.eval.parts import report_sra
     from morphostyle.model.train.data import PairPool, WindowData, load_clips
@@ -219,3 +236,27 @@ def test_report_sra_counts_one_hit_per_clip_at_alpha_zero(cache, built):
     assert round(zero["sra_requested"] * zero["pairs"]) <= 4
     assert 0.0 < zero["bone_mae_decoder_cm"] < 5.0 and 0.0 < one["bone_mae_decoder_cm"] < 5.0
     assert 0.0 <= one["content_accuracy"] <= 1.0
+
+
+def test_parts_mode_of_the_eval_command(capsys, tmp_path, cache, built, shared_data):
+    """``morphostyle eval --parts``: its options are refused with the report's, and the sra and bvh parts run
+    on the small cache (sra on its few train clips; bvh writes every preset's BVH and reads it back)."""
+    from morphostyle.cli import main
+    from morphostyle.model.eval.cli import PART_CHOICES
+    from morphostyle.model.eval.parts import PARTS
+
+    assert PART_CHOICES == PARTS
+    assert main(["eval", "--parts", "sra", "--report", str(tmp_path / "r")]) == 1
+    assert "--parts does not take --report" in capsys.readouterr().err
+    assert main(["eval", "--report", str(tmp_path / "r"), "--split", "val"]) == 1
+    assert "only --parts takes --split" in capsys.readouterr().err
+    out = tmp_path / "parts"
+    assert main(["eval", "--parts", "sra", "bvh", "--split", "train", "--alphas", "0.5", "--threads", "1",
+                 "--cache", str(built / "clips"), "--pairs", str(built / "pairs"), "--data", str(shared_data),
+                 "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    sra, bvh = report["sra"], report["bvh"]
+    assert sra["split"] == "train" and sra["clips"] == 2 * TRAIN_PER_DATASET and set(sra) >= {"alpha=0.5"}
+    assert 0.0 <= sra["alpha=0.5"]["sra_requested"] <= 1.0
+    assert bvh["files"] == 2 * len(STYLES) == len(list((out / "bvh").glob("walk_*.bvh")))
+    assert bvh["bone_err_max_mm"] < 1.0 and abs(bvh["lowest_foot_cm_range"][0]) < 0.1

@@ -14,9 +14,10 @@ from morphostyle.errors import DataError
 from morphostyle.model.config import PAPER, SMALL, BackboneConfig, StyleEncoderConfig
 from morphostyle.model.nets.backbone import Backbone
 from morphostyle.model.nets.classifiers import ConvAttentionClassifier, TransformerClassifier
-from morphostyle.model.nets.generator import MorphoStyle, StyleBatch, StyleTrainer
+from morphostyle.model.nets.generator import MorphoStyle
 from morphostyle.model.nets.routing import JointRouter, joint_channel_table, joint_masks
 from morphostyle.model.seeding import seeded
+from morphostyle.model.train.style_step import StyleBatch, StyleTrainer
 from morphostyle.motion.skeleton import BONE_LENGTHS
 
 T = 32  # short windows: a multiple of 4 (and of the style encoder's 8)

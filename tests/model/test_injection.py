@@ -14,9 +14,10 @@ from morphostyle.errors import ConfigError
 from morphostyle.model.checkpoint import load_module, save_checkpoint
 from morphostyle.model.config import SMALL, ModelConfig
 from morphostyle.model.nets.classifiers import ConvAttentionClassifier, TransformerClassifier
-from morphostyle.model.nets.generator import MorphoStyle, StyleBatch, StyleTrainer
+from morphostyle.model.nets.generator import MorphoStyle
 from morphostyle.model.nets.injection import AdaINInjection, ConcatInjection
 from morphostyle.model.nets.mpsm import MPSM
+from morphostyle.model.train.style_step import StyleBatch, StyleTrainer
 from morphostyle.motion.skeleton import BONE_LENGTHS
 
 T = 32

@@ -187,9 +187,9 @@ def test_style_pairs_follow_the_rule(tiny_data, weights_dir):
 
 
 def test_style_step_leaves_frozen_networks_bit_identical(tiny_data, weights_dir):
-    from morphostyle.model.nets.generator import StyleTrainer
     from morphostyle.model.train.data import step_rng
     from morphostyle.model.train.style import to_batch
+    from morphostyle.model.train.style_step import StyleTrainer
 
     pairs, emb, model, clf_a, content = style_setup(tiny_data, weights_dir)
     frozen = {n: {k: v.clone() for k, v in m.state_dict().items()}
