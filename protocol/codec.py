@@ -75,14 +75,43 @@ def _unpack(view: memoryview, limits: Limits, what: str) -> Any:
             max_ext_len=0,
         )
     except _UNPACK_ERRORS as exc:
-        text = str(exc)[:120]
-        # bin and ext are not allowed at all (limit 0): malformed; a declared length longer than the frame
-        # (every item takes a byte at least): malformed; other length limits: too large
-        declared = re.match(r"^(\d+) exceeds max_(str|array|map)_len", text)
-        too_large = declared is not None and int(declared.group(1)) <= view.nbytes
-        code = E.TOO_LARGE if too_large else E.MALFORMED
-        raise ProtocolError(code, f"{what} frame is not one valid msgpack object ({type(exc).__name__}: "
-                                  f"{text})") from None
+        code, reason = unpack_problem(exc, view.nbytes, limits)
+        raise ProtocolError(code, f"{what} frame: {reason}") from None
+
+
+def unpack_problem(exc: BaseException, nbytes: int, limits: Limits) -> tuple[ErrorCode, str]:
+    """The error code and a message for people (no exception text of the msgpack library) for a frame
+    of ``nbytes`` bytes that msgpack refused with ``exc``.
+
+    bin and ext values are not allowed at all (limit 0): malformed; a declared length longer than the
+    frame (every item takes a byte at least): malformed; other length limits: too large."""
+    text = str(exc)
+    declared = re.match(r"^(\d+) exceeds max_(str|bin|array|map|ext)_len", text)
+    if declared is not None:
+        n, kind = int(declared.group(1)), declared.group(2)
+        if kind == "bin":
+            return E.MALFORMED, "bin values are not allowed (send binary data as an array buffer)"
+        if kind == "ext":
+            return E.MALFORMED, "msgpack ext types are not allowed (timestamps included)"
+        if n > nbytes:
+            return E.MALFORMED, f"a {kind} declares {n} items, more than the frame holds (truncated frame?)"
+        what = {"str": ("string of", "bytes", limits.max_str_bytes, "4 x max(max_text_len, max_name_len)"),
+                "array": ("list of", "items", limits.max_list_len, "max_list_len"),
+                "map": ("map of", "entries", limits.max_map_len, "max_map_len")}[kind]
+        return E.TOO_LARGE, f"a {what[0]} {n} {what[1]} > {what[3]} = {what[2]}"
+    if isinstance(exc, msgpack.ExtraData):
+        return E.MALFORMED, "trailing bytes after the msgpack object (a frame is exactly one object)"
+    if isinstance(exc, UnicodeDecodeError):
+        return E.MALFORMED, "a string that is not valid UTF-8"
+    if "ext types" in text:
+        return E.MALFORMED, "msgpack ext types are not allowed (timestamps included)"
+    if "duplicate map key" in text:
+        return E.MALFORMED, "a map has the same key twice"
+    if "map key" in text:
+        return E.MALFORMED, "map keys must be strings"
+    if isinstance(exc, msgpack.OutOfData) or "incomplete" in text:
+        return E.MALFORMED, "the msgpack object is incomplete (truncated frame?)"
+    return E.MALFORMED, "not one valid msgpack object"
 
 
 def _check_sizes(views: Sequence[memoryview], limits: Limits) -> None:
@@ -121,7 +150,19 @@ def decode(frames: Sequence[Any], limits: Limits = DEFAULT_LIMITS, *,
     known type raises ``unexpected_type``. Raises ``ProtocolError`` for anything else that is wrong.
     """
     views = [frame_view(f) for f in frames]
-    _check_sizes(views, limits)
+    try:
+        _check_sizes(views, limits)
+    except ProtocolError as exc:  # answer what the header names, if it can be read
+        if views and views[0].nbytes <= limits.max_header_bytes:
+            try:
+                first = _unpack(views[0], limits, "header")
+            except ProtocolError:
+                first = None
+            if type(first) is dict:
+                exc.seq = _best_effort(first, "seq", limits)
+                exc.stream = _best_effort(first, "stream", limits)
+                exc.msg_id = _best_effort(first, "msg_id", limits)
+        raise
     head = _unpack(views[0], limits, "header")
     if type(head) is not dict:
         raise ProtocolError(E.MALFORMED, f"header is a {type(head).__name__}, not a map")

@@ -51,7 +51,7 @@ def example_messages(seed: int = 0, frames: int = 8) -> list[m.Message]:
         m.OpenStream(stream="s1", source=m.Source(kind="canonical"), fps=20.0,
                      target=m.Target(kind="preset", name="tall"), style=m.Style(kind="preset", name="proud")),
         m.OpenStream(stream="s2", source=m.Source(kind="rig", name="bandai", scale=0.01), fps=30.0,
-                     target=m.Target(kind="beta", beta=(0.5, 0.2, 0.9, 0.5)),
+                     target=m.Target(kind="beta", beta=(0.5, 0.2, 0.9, 0.5, 0.4, 0.6)),
                      style=m.Style(kind="reference", features=ref_feat), alpha=1.0,
                      caption="a person walks proudly", mode="stream", hop=10, lookahead=10),
         m.OpenStream(stream="s3", source=m.Source(kind="declared", skeleton=sk,

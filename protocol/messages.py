@@ -10,11 +10,13 @@ cross-field rules. ``MESSAGE_TYPES`` / ``STRUCT_TYPES`` are the registries, ``CL
 
 from __future__ import annotations
 
+import copy
 from dataclasses import fields
 from typing import Any
 
 import numpy as np
 
+from morphostyle.canonical import BETA_DIM
 from morphostyle.protocol import constants as C
 from morphostyle.protocol.errors import ErrorCode
 from morphostyle.protocol.fields import (
@@ -40,6 +42,7 @@ from morphostyle.protocol.fields import (
 from morphostyle.protocol.limits import LIMIT_CEILINGS, Limits
 
 E = ErrorCode
+MAX_RIGS = 64  # named rigs a welcome lists
 
 
 # ----------------------------------------------------------------------------------------------
@@ -114,6 +117,9 @@ class Target(WireStruct):
                                     "skeleton": ("skeleton",)})
         if self.text is not None and not self.text.strip():
             fail(E.BAD_FIELD, "Target.text", "empty text")
+        if self.beta is not None and len(self.beta) != BETA_DIM:
+            fail(E.BAD_FIELD, "Target.beta", f"{len(self.beta)} values; a beta vector has exactly {BETA_DIM} "
+                  "(welcome.beta_dim), each in [0, 1]")
         sk = self.skeleton
         if sk is not None and (sk.joint_names != C.JOINT_NAMES or sk.parents != C.PARENTS):
             fail(E.BAD_SKELETON, "Target.skeleton", "a target skeleton has the 22 canonical joints, in SMPL "
@@ -188,6 +194,10 @@ class Welcome(Message):
     style_presets: tuple[str, ...] = spec(Seq(Str("id")), ())
     body_presets: tuple[str, ...] = spec(Seq(Str("id")), ())
     rigs: tuple[str, ...] = spec(Seq(Str("id")), ())  # named source rigs the worker can map
+    rig_joints: dict[str, tuple[str, ...]] | None = spec(
+        Opt(Map(Str("id"), Seq(Str("name"), max_attr="max_joints", min_len=1), MAX_RIGS)), None
+    )  # named rig -> the joints its windows carry, in order
+    beta_dim: int | None = spec(Opt(Int(1, C.MAX_BETA)), None)  # values of a Target(kind=beta) vector (6)
     chunk_frames: int = spec(Int(1, 65536), C.CHUNK_FRAMES)
     fps: float = spec(Float(0.0, C.MAX_FPS, lo_open=True), C.CANONICAL_FPS)  # output frame rate
     heartbeat_s: float = spec(Float(0.0, 3600.0, lo_open=True), 5.0)  # send a heartbeat at least this often
@@ -233,6 +243,14 @@ class StreamOpened(Message):
     latency_frames: int = spec(Int(0, INT64_MAX))  # output frames of delay the mode implies
     hop: int | None = spec(Opt(Int(1, C.CHUNK_FRAMES)), None)
     lookahead: int | None = spec(Opt(Int(0, C.CHUNK_FRAMES - 1)), None)
+    pub_topic: str | None = spec(Opt(Str("id")), None)  # CURVE workers: the stream's secret PUB topic
+    rest_offsets: np.ndarray | None = spec(Opt(Array("<f4", (C.NUM_JOINTS, 3))), None)  # (22, 3) target rest, m
+    parents: tuple[int, ...] | None = spec(Opt(Seq(Int(-1, C.NUM_JOINTS - 1), max_n=C.NUM_JOINTS)), None)
+
+    def validate(self) -> None:
+        super().validate()
+        if self.parents is not None and self.parents != C.PARENTS:
+            fail(E.BAD_SKELETON, f"{self.TYPE}.parents", "the target skeleton has the canonical parents")
 
 
 @wire_dataclass
@@ -280,6 +298,7 @@ class Frames(Message):
     heading: np.ndarray = spec(Array("<f4", ("N",)))  # (N,) root yaw about +Y, radians
     timings: dict[str, float] = spec(Map(Str("id"), Float(0.0, TS_MAX), C.MAX_TIMINGS))  # seconds
     final: bool = spec(Bool(), False)  # the last frames of the stream
+    rest_offsets: np.ndarray | None = spec(Opt(Array("<f4", (C.NUM_JOINTS, 3))), None)  # (22, 3) rest of rotations
 
     def validate(self) -> None:
         super().validate()
@@ -328,6 +347,7 @@ class Ack(Message):
     effective_frame: int = spec(Int(0, INT64_MAX))  # first output frame the change reaches
     style_id: str | None = spec(Opt(Str("id")), None)
     body_id: str | None = spec(Opt(Str("id")), None)
+    rest_offsets: np.ndarray | None = spec(Opt(Array("<f4", (C.NUM_JOINTS, 3))), None)  # (22, 3) set_body: new rest
 
 
 @wire_dataclass
@@ -360,6 +380,7 @@ class Error(Message):
     message: str = spec(Str("text"))
     offending_seq: int | None = spec(Opt(Int(0, INT64_MAX)), None)  # seq of the message at fault
     fatal: bool = spec(Bool(), False)  # the stream was closed because of it
+    retry_after_ms: int | None = spec(Opt(Int(0, 3_600_000)), None)  # overloaded: wait this long, then resend
 
 
 @wire_dataclass
@@ -411,3 +432,35 @@ def same(a: Any, b: Any) -> bool:
     if isinstance(a, dict):
         return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
     return type(a) is type(b) and a == b
+
+
+# Fields and error codes each minor version added, so that a peer that negotiated an older minor
+# gets only what it knows (``for_version``).
+ADDED_IN: dict[tuple[int, int], dict[str, tuple[str, ...]]] = {
+    (1, 1): {"welcome": ("rig_joints", "beta_dim"), "stream_opened": ("rest_offsets", "parents"),
+             "frames": ("rest_offsets",), "ack": ("rest_offsets",)},
+}
+CODES_ADDED_IN: dict[tuple[int, int], dict[str, str]] = {  # new code -> the older code that says the most
+    (1, 1): {"hello_required": "unexpected_type", "hello_repeated": "unexpected_type", "joint_order": "input_mismatch"},
+}
+
+
+def for_version(msg: Message, version: str) -> Message:
+    """``msg`` as a peer speaking ``version`` (same major, a minor <= ours) may receive it: the header
+    version set to it, fields and error codes of later minors left out (codes: the nearest older one)."""
+    if msg.version == version:
+        return msg
+    major, minor = (int(x) for x in version.split("."))
+    changes: dict[str, Any] = {}
+    for (ma, mi), added in ADDED_IN.items():
+        if ma == major and mi > minor:
+            changes.update({name: None for name in added.get(msg.TYPE, ())})
+    code = getattr(msg, "code", None) if isinstance(msg, Error) else None
+    for (ma, mi), codes in CODES_ADDED_IN.items():
+        if ma == major and mi > minor and code in codes:
+            changes["code"] = codes[code]
+    out = copy.copy(msg)
+    object.__setattr__(out, "version", version)
+    for name, value in changes.items():
+        object.__setattr__(out, name, value)
+    return out

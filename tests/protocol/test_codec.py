@@ -28,6 +28,7 @@ from morphostyle.protocol.codec import (
 from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.protocol.examples import declared_skeleton, example_messages
 from morphostyle.protocol.limits import DEFAULT_LIMITS, Limits
+from morphostyle.protocol.version import PROTOCOL_VERSION
 
 EXAMPLES = example_messages()
 E = ErrorCode
@@ -218,13 +219,13 @@ def test_garbage_bytes_and_seq_unknown():
     assert err.code is E.MALFORMED and err.seq is None
 
 
-@pytest.mark.parametrize("version", ["2.0", "0.9", "1.1", "abc", "1", 1.0, None, "01.0"])
+@pytest.mark.parametrize("version", ["2.0", "0.9", "1.2", "abc", "1", 1.0, None, "01.0"])
 def test_bad_version(version):
     head = _head(version=version if version is not None else _DROP)
     err = _code(_window_frames(head=head))
     assert err.code is E.BAD_VERSION
     assert err.seq == 7 and err.stream == "s1"
-    assert "1.0" in err.detail
+    assert PROTOCOL_VERSION in err.detail
 
 
 def test_hello_at_a_higher_minor_is_accepted_for_negotiation():

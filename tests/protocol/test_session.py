@@ -20,6 +20,7 @@ from morphostyle.protocol.codec import encode
 from morphostyle.protocol.errors import SessionError
 from morphostyle.protocol.examples import example_messages
 from morphostyle.protocol.session import MAGIC, SessionReader, SessionWriter, read_session
+from morphostyle.protocol.version import PROTOCOL_VERSION
 
 EXAMPLES = example_messages()
 
@@ -36,7 +37,7 @@ def test_write_then_read(tmp_path):
     path = _write(tmp_path / "a.mss")
     header, records, truncated = read_session(path)
     assert not truncated
-    assert header.protocol == "1.0" and header.meta == {"checkpoint": "ck-1", "device": "cpu"}
+    assert header.protocol == PROTOCOL_VERSION and header.meta == {"checkpoint": "ck-1", "device": "cpu"}
     assert header.created == 0.0
     assert len(records) == len(EXAMPLES)
     for i, (rec, msg) in enumerate(zip(records, EXAMPLES, strict=True)):

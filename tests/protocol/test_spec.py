@@ -16,7 +16,7 @@ import pytest
 
 from morphostyle.protocol import constants as C
 from morphostyle.protocol.codec import HEADER_OPTIONAL, HEADER_REQUIRED
-from morphostyle.protocol.errors import CODEC_CODES, ErrorCode
+from morphostyle.protocol.errors import CODEC_CODES, ErrorCode, ProtocolError
 from morphostyle.protocol.fields import specs_of
 from morphostyle.protocol.limits import CEILINGS, DEFAULT_LIMITS
 from morphostyle.protocol.messages import MESSAGE_TYPES, STRUCT_TYPES, Message
@@ -180,3 +180,55 @@ def test_protocol_imports_nothing_of_morphostyle_but_the_leaf_modules():
                     assert name in LEAF_MODULES or name.startswith("morphostyle.protocol"), (
                         f"{path.name} imports {name}"
                     )
+
+
+def _named_rig_rows() -> dict[str, list[str]]:
+    text = SPEC_TEXT.split("### Named rigs", 1)[1].split("\n### ", 1)[0]
+    rows = [_cells(line) for line in text.splitlines() if line.startswith("| `")]
+    out = {}
+    for name, count, joints in rows:
+        out[name] = [j.strip() for j in joints.split(",")]
+        assert int(count) == len(out[name]), name
+    return out
+
+
+def test_named_rigs_table_matches_the_worker_rig_maps():
+    source = pytest.importorskip("morphostyle.runtime.source")
+    rigs = pytest.importorskip("morphostyle.motion.rigs")
+    table = _named_rig_rows()
+    assert list(table) == list(rigs.BUILTIN_RIGS)
+    for name, joints in table.items():
+        assert tuple(joints) == source.rig_joint_names(name), name
+
+
+def test_beta_dimension_is_the_canonical_one_everywhere():
+    from morphostyle.canonical import BETA_DIM
+    from morphostyle.protocol.messages import Target, Welcome
+
+    welcome_rows = {r[0]: r for r in SPEC[("message", "welcome")]["rows"]}
+    assert f"`{BETA_DIM}`" in welcome_rows["beta_dim"][3] or f"sends {BETA_DIM}" in welcome_rows["beta_dim"][3]
+    assert Welcome.__dataclass_fields__["beta_dim"].default is None  # optional: added in 1.1
+    beta_row = next(r for r in SPEC[("struct", "Target")]["rows"] if r[0] == "beta")
+    assert f"({BETA_DIM})" in beta_row[3] and "bad_field" in beta_row[3]
+    Target(kind="beta", beta=(0.5,) * BETA_DIM)
+    with pytest.raises(ProtocolError) as err:
+        Target(kind="beta", beta=(0.5,) * (BETA_DIM + 1))
+    assert err.value.code is ErrorCode.BAD_FIELD
+
+
+def test_rest_offsets_are_specified_where_the_worker_sends_them():
+    for mtype in ("stream_opened", "frames", "ack"):
+        rows = {r[0]: r for r in SPEC[("message", mtype)]["rows"]}
+        assert rows["rest_offsets"][1] == f"array <f4 ({C.NUM_JOINTS}, 3)", mtype
+    assert "parents" in {r[0] for r in SPEC[("message", "stream_opened")]["rows"]}
+
+
+def test_changes_section_names_the_current_version():
+    changes = SPEC_TEXT.split("## 12. Changes", 1)
+    assert len(changes) == 2 and f"### {PROTOCOL_VERSION}" in changes[1]
+
+
+def test_new_error_codes_are_explained():
+    rows = {r[0]: r for r in SPEC[("section", "Error codes")]["rows"]}
+    for code in ("hello_required", "hello_repeated", "joint_order"):
+        assert code in rows and rows[code][1] == "worker"
