@@ -27,10 +27,13 @@ import zmq.asyncio
 from morphostyle.errors import MorphoStyleError
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.codec import Sequencer, decode, encode
+from morphostyle.protocol.curve import ClientKeys
 from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.protocol.limits import LIMIT_CEILINGS
+from morphostyle.protocol.resume import ResumeBook
 
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
+MAX_TRACKED_WINDOWS = 4096  # windows whose refusal the client can still notice
 
 
 class ClientError(MorphoStyleError):
@@ -75,8 +78,24 @@ class ClientCore:
         self.id_prefix = id_prefix
         self.ids = itertools.count()
         self.next_frame: dict[str, int] = {}
+        self.windows: dict[str, tuple[str, int, int]] = {}  # window msg_id -> (stream, first_frame, epoch)
+        self.epoch: dict[str, int] = {}  # per stream: bumped when a refused window rolls the numbering back
         self.inbox: deque[m.Message] = deque()
         self.welcome: m.Welcome | None = None
+        self.book = ResumeBook()  # what resuming the streams after a worker restart needs (protocol/resume.py)
+        self.stale_below = -1  # errors answering messages with a lower seq (sent before a resume) are dropped
+        self.last_sent = clock()
+
+    def note(self, msg: m.Message) -> m.Message | None:
+        """A received message as the user sees it: None for the worker's unsolicited heartbeats and for
+        errors answering what a restarted worker got before the resume; frames renumbered (resume)."""
+        self.note_refused(msg)
+        if isinstance(msg, m.Heartbeat) and msg.reply_to is None:
+            return None
+        if (isinstance(msg, m.Error) and msg.offending_seq is not None and msg.offending_seq < self.stale_below
+                and msg.code in STALE_CODES):
+            return None
+        return self.book.remap(msg)
 
     # ------------------------------------------------------------------------------ building
 
@@ -98,9 +117,23 @@ class ClientCore:
         """A window of the given arrays (float32); numbered after the stream's last one unless told."""
         first = self.next_frame.get(stream, 0) if first_frame is None else first_frame
         arrs = {k: (None if v is None else np.ascontiguousarray(v, np.float32)) for k, v in arrays.items()}
-        win = m.Window(stream=stream, first_frame=first, **arrs)
+        win = m.Window(stream=stream, first_frame=first, msg_id=self.msg_id(), **arrs)
         self.next_frame[stream] = first + win.num_frames
+        self.windows[win.msg_id] = (stream, first, self.epoch.get(stream, 0))  # type: ignore[index]
+        while len(self.windows) > MAX_TRACKED_WINDOWS:
+            del self.windows[next(iter(self.windows))]
         return win
+
+    def note_refused(self, msg: m.Message) -> m.Message:
+        """An ``error`` refusing one of our windows means the worker did not consume it: the stream's
+        numbering goes back to that window's ``first_frame``, once (the later windows it then refuses
+        as ``out_of_order`` belong to the old numbering and change nothing)."""
+        if isinstance(msg, m.Error) and msg.reply_to is not None and msg.reply_to in self.windows:
+            stream, first, epoch = self.windows.pop(msg.reply_to)
+            if epoch == self.epoch.get(stream, 0) and not msg.fatal:
+                self.next_frame[stream] = min(self.next_frame.get(stream, first), first)
+                self.epoch[stream] = epoch + 1
+        return msg
 
     def set_style_msg(self, stream: str, style: str | m.Style, caption: str | None = None,
                       crossfade: int | None = None) -> m.SetStyle:
@@ -165,18 +198,34 @@ class ClientCore:
         self.inbox.extendleft(reversed(kept))
 
 
+STALE_CODES = frozenset({"unknown_stream", "out_of_order", "hello_required", "hello_repeated"})
+RESUME_EVENTS = zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_SUCCEEDED
+
+
 class Client(ClientCore):
-    """Blocking client (see the module docstring)."""
+    """Blocking client (see the module docstring). With ``resume`` (the default) it watches its
+    connection and, when the worker comes back after a restart, says hello again and resumes every
+    open stream (``protocol/resume.py``); ``keys`` makes it a CURVE client (``protocol/curve.py``)."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, context: zmq.Context | None = None,
                  clock: Callable[[], float] = time.time, name: str = "morphostyle-client 0.1",
-                 timeout: float = 30.0, hello: bool = True, linger_ms: int = 1000, id_prefix: str = "c") -> None:
+                 timeout: float = 30.0, hello: bool = True, linger_ms: int = 1000, id_prefix: str = "c",
+                 resume: bool = True, keys: ClientKeys | None = None) -> None:
         super().__init__(clock, name, timeout, id_prefix)
         self.linger_ms = linger_ms
         self.ctx = context or zmq.Context.instance()
         self.sock = self.ctx.socket(zmq.DEALER)
         self.sock.setsockopt(zmq.LINGER, linger_ms)
         self.sock.setsockopt(zmq.RCVHWM, 100000)
+        self.sock.setsockopt(zmq.SNDTIMEO, max(int(timeout * 1000), 1))
+        self.sock.setsockopt(zmq.RECONNECT_IVL, 50)
+        self.sock.setsockopt(zmq.RECONNECT_IVL_MAX, 500)
+        if keys is not None:
+            keys.apply(self.sock)
+        self.mon = self.sock.get_monitor_socket(RESUME_EVENTS) if resume else None
+        self.down = False  # the connection dropped; windows are kept, not sent, until the resume
+        self.resuming = False
+        self.resumes = 0  # how many times the streams were resumed
         self.sock.connect(endpoint)
         if hello:
             self.hello()
@@ -184,15 +233,82 @@ class Client(ClientCore):
     # ------------------------------------------------------------------------------ wire
 
     def send(self, msg: m.Message) -> m.Message:
-        """Stamp (seq, ts) and send any message; returns the stamped message."""
-        msg = self.seq.stamp(msg)
-        self.sock.send_multipart(encode(msg), copy=False)
+        """Stamp (seq, ts) and send any message; returns the stamped message. While the connection is
+        down a window or close of a resumable stream is only kept (it is sent by the resume)."""
+        self._watch()
+        wire = self.book.sent(msg) if not self.resuming else msg
+        msg = self.seq.stamp(wire)
+        kept = wire.stream in self.book.streams and isinstance(wire, (m.Window, m.Close))
+        if self.down and kept:
+            return msg
+        try:
+            self.sock.send_multipart(encode(msg), copy=False)
+        except zmq.Again:
+            if kept:  # no connection: the resume sends it
+                self.down = True
+                return msg
+            raise TimeoutError(f"the worker took no {msg.TYPE} within {self.timeout} s (not reachable)") from None
+        self.last_sent = time.monotonic()
         return msg
 
+    def _watch(self) -> None:
+        """Handle the connection's transport events: down after a disconnect, resume after a new handshake."""
+        if self.mon is None or self.resuming:
+            return
+        from zmq.utils.monitor import recv_monitor_message
+
+        up = False
+        while True:
+            try:
+                event = recv_monitor_message(self.mon, zmq.NOBLOCK)["event"]
+            except zmq.Again:
+                break
+            if event == zmq.EVENT_DISCONNECTED:
+                self.down, up = True, False
+            elif event == zmq.EVENT_HANDSHAKE_SUCCEEDED and self.down:
+                up = True
+        if up:
+            self._resume()
+
+    def _resume(self) -> None:
+        """Say hello to the (restarted) worker and bring every open stream back (``ResumeBook.plan``)."""
+        self.resuming, self.down = True, False
+        try:
+            self.stale_below = self.seq.next_seq
+            self.hello()
+            for sid in list(self.book.streams):
+                open_kw, windows, close = self.book.plan(sid)
+                self.request(self.open_msg(sid, **open_kw), m.StreamOpened)
+                for w in windows:
+                    self.send(w)
+                if close is not None:
+                    self.send(close)
+            self.resumes += 1
+        finally:
+            self.resuming = False
+
     def _recv_wire(self, timeout: float | None) -> m.Message | None:
-        if not self.sock.poll(self.poll_ms(timeout)):
-            return None
-        return self.decode_reply(self.sock.recv_multipart(copy=False))
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            self._watch()
+            left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            wait = 0.1 if self.mon is not None else left  # slices, to see transport events
+            if left is not None and wait is not None:
+                wait = min(wait, left)
+            if self.sock.poll(self.poll_ms(wait)):
+                msg = self.note(self.decode_reply(self.sock.recv_multipart(copy=False)))
+                if msg is not None:
+                    return msg
+                continue
+            self._heartbeat_due()
+            if left is not None and left <= 0:
+                return None
+
+    def _heartbeat_due(self) -> None:
+        """Send a heartbeat when nothing was sent for half the worker's heartbeat interval."""
+        if self.welcome is not None and not self.down and not self.resuming and \
+                time.monotonic() - self.last_sent > self.welcome.heartbeat_s / 2:
+            self.send(m.Heartbeat())
 
     def recv(self, timeout: float | None = None) -> m.Message | None:
         """The next message from the worker (kept ones first); None after ``timeout`` seconds."""
@@ -229,7 +345,10 @@ class Client(ClientCore):
 
     def open_stream(self, stream: str, **kw: Any) -> m.StreamOpened:
         """Open ``stream``; keywords as ``OpenStream`` (``target`` / ``style`` may be preset names)."""
-        return self.request(self.open_msg(stream, **kw), m.StreamOpened)
+        opened = self.request(self.open_msg(stream, **kw), m.StreamOpened)
+        if self.mon is not None:
+            self.book.opened(stream, kw)
+        return opened
 
     def send_window(self, stream: str, *, first_frame: int | None = None, positions: np.ndarray | None = None,
                     rotations: np.ndarray | None = None, root: np.ndarray | None = None,
@@ -274,6 +393,10 @@ class Client(ClientCore):
             self.restore(kept)
 
     def close(self) -> None:
+        if self.mon is not None:
+            self.sock.disable_monitor()
+            self.mon.close(linger=0)
+            self.mon = None
         self.sock.close(linger=self.linger_ms)
 
     def __enter__(self) -> Client:
@@ -319,7 +442,7 @@ class AsyncClient(ClientCore):
     async def _recv_wire(self, timeout: float | None) -> m.Message | None:
         if not await self.sock.poll(self.poll_ms(timeout)):
             return None
-        return self.decode_reply(await self.sock.recv_multipart(copy=False))
+        return self.note_refused(self.decode_reply(await self.sock.recv_multipart(copy=False)))
 
     async def recv(self, timeout: float | None = None) -> m.Message | None:
         """The next message from the worker (kept ones first); None after ``timeout`` seconds."""

@@ -9,7 +9,9 @@ may raise a limit up to its ceiling, never past it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+import math
+from dataclasses import dataclass, fields, is_dataclass
+from typing import Any
 
 from morphostyle.errors import ConfigError
 
@@ -80,3 +82,49 @@ class Limits:
 
 LIMIT_CEILINGS = Limits(**CEILINGS)  # the most permissive limits a peer may declare
 DEFAULT_LIMITS = Limits()
+
+
+# ----------------------------------------------------------------------------------------------
+# Value ranges: every number a peer chooses, by field name, checked after decoding.
+# ----------------------------------------------------------------------------------------------
+
+MIN_FPS = 1.0  # slowest source frame rate a stream or a reference motion may declare (1 fps)
+MAX_FPS = 1000.0
+
+# "owner.field" -> (lowest, highest) allowed value, both inclusive; the owner is a message TYPE or a
+# struct class name, "*" any owner. The field specs of protocol/messages.py bound types and
+# finiteness; these are the ranges in which the worker's arithmetic is sane (no division by a
+# denormal fps, no scale that turns centimetres into overflow).
+VALUE_RANGES: dict[str, tuple[float, float]] = {
+    "open_stream.fps": (MIN_FPS, MAX_FPS),  # source frame rate
+    "Style.fps": (1e-6, MAX_FPS),  # reference positions; a slow one is refused by its resampled length
+    "Source.scale": (1e-4, 1000.0),  # metres per source unit
+    "*.alpha": (0.0, 2.0),  # stylization strength (morphostyle.canonical.ALPHA_MAX)
+    "*.hop": (1, 196),  # stream mode: new frames per step
+    "*.lookahead": (0, 195),  # stream mode: future frames
+    "*.crossfade": (0, 196),  # frames of a set_* crossfade
+}
+
+
+def check_values(msg: Any, path: str = "") -> None:
+    """Raise ``ProtocolError(bad_field)`` when a number ``msg`` (a decoded message or struct) carries
+    lies outside ``VALUE_RANGES``; structs inside it are checked too. Call after decoding."""
+    from morphostyle.protocol.errors import ErrorCode, ProtocolError  # errors imports nothing of limits
+
+    if not is_dataclass(msg):
+        return
+    owner = getattr(msg, "TYPE", type(msg).__name__)
+    where = path or owner
+    for f in fields(msg):
+        value = getattr(msg, f.name, None)
+        if value is None:
+            continue
+        rng = VALUE_RANGES.get(f"{owner}.{f.name}") or VALUE_RANGES.get(f"*.{f.name}")
+        if rng is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
+            lo, hi = rng
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise ProtocolError(ErrorCode.BAD_FIELD, f"{where}.{f.name} = {value!r} is outside [{lo:g}, {hi:g}]",
+                                    getattr(msg, "seq", None), stream=getattr(msg, "stream", None),
+                                    msg_id=getattr(msg, "msg_id", None))
+        elif is_dataclass(value):
+            check_values(value, f"{where}.{f.name}")

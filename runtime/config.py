@@ -34,6 +34,8 @@ class WorkerConfig:
     cache_styles: bool = True  # False: recompute a reference style code for every window (naive baseline)
     overlap: int = 32  # chunk mode: rows shared by consecutive 196-row windows, cross-faded (a multiple of 4)
     past_context: int = 64  # canonical frames before a window used for its feature extraction (not stylised)
+    root: str = "source"  # where a stream's output root goes: "source" follows the performer, "model" integrates
+    foot_lock: bool = True  # contact-aware foot locking and the floor (model/infer/windows.FinishConfig)
     default_crossfade: int = 32  # output frames of a set_* crossfade when the client gives none
     max_messages_per_tick: int = 2000  # inbound messages drained before the model runs again (fairness)
     tick_s: float = 0.002  # longest idle wait of the event loop between polls, seconds
@@ -43,6 +45,20 @@ class WorkerConfig:
     body_ids: int = 64  # body ids kept (LRU)
     latency_samples: int = 1024  # latencies kept per stream for p50/p99
     server_name: str = "morphostyle-worker 0.1"
+    # --- on a network (runtime/fairness.py, runtime/liveness.py, runtime/auth.py; docs/runtime.md "Security")
+    max_pending_windows_per_conn: int = 64  # model windows waiting for one connection; more: overloaded
+    max_queue_bytes_per_conn: int = 64 * 1024 * 1024  # input bytes one connection's streams may buffer
+    reserve_streams: int = 8  # the last stream slots of max_open_streams ...
+    reserved_share: int = 2  # ... are kept for connections holding fewer streams than this
+    max_connections: int = 4096  # connections tracked; full: the idlest one without streams is evicted
+    pub_hwm_frames: int = 4096  # output frames queued per PUB subscriber; beyond, its messages are dropped
+    hard_max_message_bytes: int = 32 * 1024 * 1024  # larger frames: ZeroMQ drops the peer (too_large below)
+    probe_s: float = 1.0  # worker -> client heartbeat at least this often to a silent connection (liveness)
+    watch_disconnects: bool = True  # a transport disconnect frees the peer's streams at once (closed: disconnect)
+    offload_threads: int = 1  # threads for text / reference encoding and body fitting (off the event loop)
+    curve_secret: str | None = None  # the server's secret key file (``morphostyle keys``); None: no CURVE
+    curve_allow: str | None = None  # folder of allowed client public key files (None with CURVE: any client)
+    insecure: bool = False  # allow a non-loopback bind without CURVE (a warning is printed)
 
     def __post_init__(self) -> None:
         if self.overlap % 4 or not 0 <= self.overlap < 196:
@@ -53,3 +69,9 @@ class WorkerConfig:
             raise ConfigError("heartbeat_s must be in (0, 3600] and idle_factor >= 1")
         if not 0 <= self.default_crossfade <= 196 or self.past_context < 0:
             raise ConfigError("default_crossfade must be in [0, 196] and past_context >= 0")
+        if self.max_pending_windows_per_conn < 1 or self.max_connections < 1 or self.pub_hwm_frames < 1:
+            raise ConfigError("max_pending_windows_per_conn, max_connections and pub_hwm_frames must be >= 1")
+        if self.hard_max_message_bytes < self.limits.max_message_bytes:
+            raise ConfigError("hard_max_message_bytes must be >= limits.max_message_bytes")
+        if not 0 < self.probe_s <= 3600 or self.offload_threads < 1:
+            raise ConfigError("probe_s must be in (0, 3600] and offload_threads >= 1")

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -28,22 +27,48 @@ from typing import Any
 import numpy as np
 import zmq
 
+from morphostyle.canonical import BETA_DIM
 from morphostyle.model.infer.stylizer import Stylizer
+from morphostyle.model.infer.windows import FinishConfig
 from morphostyle.motion.rigs import BUILTIN_RIGS
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.codec import Sequencer, decode, encode, encode_pub, error_from, error_reply
 from morphostyle.protocol.errors import ErrorCode, ProtocolError
+from morphostyle.protocol.limits import check_values
 from morphostyle.protocol.session import SessionWriter
 from morphostyle.protocol.version import PROTOCOL_VERSION, negotiate, parse_version
 from morphostyle.runtime.banks import BodyBank, StyleBank
 from morphostyle.runtime.config import WorkerConfig
+from morphostyle.runtime.fairness import (
+    BatchTimer,
+    Budgets,
+    FairQueue,
+    Overloaded,
+    check_window_budget,
+    evictable,
+    stream_slot_error,
+)
+from morphostyle.runtime.liveness import PeerWatch, reachable
 from morphostyle.runtime.log import JsonLog
 from morphostyle.runtime.pipeline import CHUNK, Block, Job, Params, StreamPipeline
-from morphostyle.runtime.source import SourceConverter
+from morphostyle.runtime.restinfo import body_rest, frames_rest
+from morphostyle.runtime.rigcheck import check_window
+from morphostyle.runtime.source import SourceConverter, rig_joint_names
 from morphostyle.runtime.stats import StreamCounters
 
 E = ErrorCode
-MAX_CONNECTIONS = 4096  # connections tracked at once; beyond, a new peer's messages are dropped with a log line
+MAX_CONNECTIONS = 4096  # the default of WorkerConfig.max_connections
+FRAME_BYTES = 22 * 3 * 4  # bytes of one buffered canonical frame (22 joints x 3 float32)
+
+
+def pub_hwm(frames: int) -> int:
+    """PUB high-water mark in messages for about ``frames`` output frames per subscriber (10 a message)."""
+    return max(16, frames // 10)
+
+
+def window_bytes(msg: m.Window) -> int:
+    """Array bytes a window carries."""
+    return sum(a.nbytes for a in (msg.positions, msg.rotations, msg.root, msg.features) if a is not None)
 
 
 @dataclass
@@ -56,6 +81,9 @@ class Connection:
     last_seq: int | None = None
     streams: set[str] = field(default_factory=set)
     client: str = ""
+    welcomed: bool = False  # hello answered: the connection may send anything else, and no second hello
+    version: str = PROTOCOL_VERSION  # negotiated in hello; what the worker sends it (messages.for_version)
+    last_sent: float = 0.0  # clock time of the last message sent to it (liveness probes)
 
 
 @dataclass
@@ -68,6 +96,7 @@ class Stream:
     counters: StreamCounters
     pub: Sequencer
     closing: str | None = None  # the close reason once close(flush) was asked; closed after the last job
+    close_reply: str | None = None  # the msg_id of the client's close, answered by closed's reply_to
 
 
 class Worker:
@@ -88,7 +117,10 @@ class Worker:
         self.bodies = BodyBank(stylizer, config.body_ids)
         self.conns: dict[bytes, Connection] = {}
         self.streams: dict[str, Stream] = {}
-        self.pending: deque[Job] = deque()
+        self.pending = FairQueue()  # model windows waiting, one queue per connection, served round-robin
+        self.budgets = Budgets(config.max_pending_windows, config.max_pending_windows_per_conn,
+                               config.max_queue_bytes_per_conn, config.reserve_streams, config.reserved_share)
+        self.batch_timer = BatchTimer()
         self.started = clock()
         self.endpoint = ""
         self.pub_endpoint: str | None = None
@@ -96,6 +128,7 @@ class Worker:
         self._thread: threading.Thread | None = None
         self._router: zmq.Socket | None = None
         self._pubsock: zmq.Socket | None = None
+        self.watch: PeerWatch | None = None  # transport events of the ROUTER (runtime/liveness.py)
         self.batches = 0
         self.windows_run = 0
         # the handler of each message class a client sends: handler(conn, msg, now)
@@ -119,6 +152,7 @@ class Worker:
         cfg = self.config
         self._router = self._bind(zmq.ROUTER, cfg.bind)
         self.endpoint = self._router.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.watch = PeerWatch(self._router) if cfg.watch_disconnects else None
         if cfg.pub is not None:
             self._pubsock = self._bind(zmq.PUB, cfg.pub)
             self.pub_endpoint = self._pubsock.getsockopt_string(zmq.LAST_ENDPOINT)
@@ -129,10 +163,10 @@ class Worker:
     def _bind(self, kind: int, endpoint: str) -> zmq.Socket:
         sock = self.ctx.socket(kind)
         sock.setsockopt(zmq.LINGER, self.config.linger_ms)
-        sock.setsockopt(zmq.SNDHWM, self.config.sndhwm)
+        sock.setsockopt(zmq.SNDHWM, self.config.sndhwm if kind != zmq.PUB else pub_hwm(self.config.pub_hwm_frames))
         if kind == zmq.ROUTER:
             sock.setsockopt(zmq.RCVHWM, self.config.sndhwm)
-            sock.setsockopt(zmq.MAXMSGSIZE, self.config.limits.max_message_bytes + 64 * 1024)
+            sock.setsockopt(zmq.MAXMSGSIZE, self.config.hard_max_message_bytes)  # below: too_large answered
         if endpoint.startswith("tcp://") and endpoint.endswith(":0"):
             sock.bind_to_random_port(endpoint[: -2])
         else:
@@ -176,6 +210,7 @@ class Worker:
                     self._drain()
                 self._run_batches()
                 self._check_idle()
+                self._check_liveness()
         finally:
             self._shutdown()
 
@@ -194,6 +229,8 @@ class Worker:
             self._close_stream(s, "shutdown")
         self.log.info("worker_stopped", uptime_s=round(self.clock() - self.started, 3), batches=self.batches,
                       windows=self.windows_run)
+        if self.watch is not None:
+            self.watch.close()
         for sock in (self._router, self._pubsock):
             if sock is not None:
                 sock.close(linger=self.config.linger_ms)
@@ -202,11 +239,12 @@ class Worker:
     # ------------------------------------------------------------------------------ sending
 
     def _send(self, conn: Connection, msg: m.Message, *, stamped: bool = False) -> m.Message:
-        msg = msg if stamped else conn.out.stamp(msg)
+        msg = msg if stamped else conn.out.stamp(m.for_version(msg, conn.version))
         frames = encode(msg)
         if self.session is not None:
             self.session.write("out", frames, peer=conn.ident, t=self.clock())
         self._router.send_multipart([conn.ident, *frames], copy=False)
+        conn.last_sent = self.clock()
         return msg
 
     def _publish(self, stream: Stream, msg: m.Message, ts: float | None = None) -> None:
@@ -225,6 +263,8 @@ class Worker:
 
     def _error(self, conn: Connection, exc: ProtocolError, *, fatal: bool = False) -> None:
         err = error_from(exc, fatal=fatal, max_text_len=self.config.limits.max_text_len)
+        if isinstance(exc, Overloaded):
+            object.__setattr__(err, "retry_after_ms", exc.retry_after_ms)
         stream = self.streams.get(err.stream) if err.stream else None
         owned = stream is not None and stream.conn is conn
         sent = self._send(conn, err)
@@ -245,8 +285,9 @@ class Worker:
             self.session.write("in", payload, peer=ident, t=now)
         conn = self.conns.get(ident)
         if conn is None:
-            if len(self.conns) >= MAX_CONNECTIONS:
+            if len(self.conns) >= self.config.max_connections and not self._evict_one():
                 self.log.warning("connection_refused", reason="too many connections")
+                self._refuse(ident, payload)
                 return
             conn = self.conns[ident] = Connection(ident, Sequencer(self.clock), now)
         conn.last_seen = now
@@ -262,14 +303,20 @@ class Worker:
             return
         conn.last_seq = msg.seq
         try:
+            if not conn.welcomed and not isinstance(msg, m.Hello):
+                raise ProtocolError(E.HELLO_REQUIRED, f"{msg.TYPE} before hello: send hello first")
+            if conn.welcomed and isinstance(msg, m.Hello):
+                raise ProtocolError(E.HELLO_REPEATED, "this connection said hello already")
+            check_values(msg)
             self._dispatch(conn, msg, now)
         except ProtocolError as exc:
             exc.seq, exc.stream, exc.msg_id = msg.seq, msg.stream, msg.msg_id
             self._error(conn, exc)
         except Exception as exc:  # a bug: answer it, keep serving
             self.log.error("internal", type=msg.TYPE, error=repr(exc)[:300])
-            self._error(conn, ProtocolError(E.INTERNAL, f"{msg.TYPE}: {type(exc).__name__}: {str(exc)[:200]}",
-                                            msg.seq, stream=msg.stream, msg_id=msg.msg_id))
+            self._error(conn, ProtocolError(E.INTERNAL, f"{msg.TYPE}: the worker failed serving it (its log has "
+                                                        "the details)", msg.seq, stream=msg.stream,
+                                            msg_id=msg.msg_id))
 
     def _own(self, conn: Connection, msg: m.Message) -> Stream:
         s = self.streams.get(msg.stream)
@@ -288,10 +335,12 @@ class Worker:
             jobs = s.pipe.flush(now)
             self._queue(jobs)
             s.closing = "client"
+            s.close_reply = msg.msg_id
             if not jobs:
                 self._maybe_closed(s)
         else:
             s.pipe.flushed = True
+            s.close_reply = msg.msg_id
             self._close_stream(s, "client")
 
     def _on_heartbeat(self, conn: Connection, msg: m.Heartbeat, now: float) -> None:
@@ -302,7 +351,8 @@ class Worker:
 
     def _on_hello(self, conn: Connection, msg: m.Hello, now: float) -> None:
         conn.client = msg.client
-        version = negotiate(parse_version(msg.version))  # the codec accepted our major
+        conn.welcomed = True
+        version = conn.version = negotiate(parse_version(msg.version))  # the codec accepted our major
         caps = ["chunk", "stream"] + (["pub"] if self._pubsock is not None else [])
         if self.stylizer.device.type == "cuda":
             caps.append("cuda")
@@ -310,7 +360,8 @@ class Worker:
             version=version, server=self.config.server_name, protocol=version,
             checkpoint=self.stylizer.checkpoint_id, limits=self.config.limits, capabilities=tuple(caps),
             style_presets=self.stylizer.style_presets, body_presets=self.stylizer.body_presets, rigs=BUILTIN_RIGS,
-            chunk_frames=CHUNK, fps=20.0, heartbeat_s=self.config.heartbeat_s, pub_endpoint=self.pub_endpoint,
+            rig_joints={r: rig_joint_names(r) for r in BUILTIN_RIGS}, beta_dim=BETA_DIM, chunk_frames=CHUNK, fps=20.0,
+            heartbeat_s=self.config.heartbeat_s, pub_endpoint=self.pub_endpoint,
             reply_to=msg.msg_id))
         self.log.info("hello", client=msg.client, protocol=version)
 
@@ -320,37 +371,35 @@ class Worker:
             raise ProtocolError(E.SHUTTING_DOWN, "the worker is stopping")
         if msg.stream in self.streams:
             raise ProtocolError(E.STREAM_EXISTS, f"stream {msg.stream!r} is already open")
-        if len(conn.streams) >= lim.max_streams_per_client:
-            raise ProtocolError(E.TOO_MANY_STREAMS, f"max_streams_per_client = {lim.max_streams_per_client}")
-        if len(self.streams) >= lim.max_open_streams:
-            raise ProtocolError(E.TOO_MANY_STREAMS, f"max_open_streams = {lim.max_open_streams}")
+        why = stream_slot_error(self.budgets, len(conn.streams), len(self.streams), lim.max_open_streams,
+                                lim.max_streams_per_client)
+        if why is not None:
+            raise ProtocolError(E.TOO_MANY_STREAMS, why)
         converter = SourceConverter(msg.source)
         style = self.styles.resolve(msg.style, msg.caption)
         body_id, body = self.bodies.resolve(msg.target)
         cfg = self.config
         pipe = StreamPipeline(msg.stream, converter, msg.fps, Params(style, body_id, body, float(msg.alpha)),
                               mode=msg.mode, hop=msg.hop, lookahead=msg.lookahead, overlap=cfg.overlap,
-                              past_context=cfg.past_context, max_queue_frames=cfg.max_queue_frames)
+                              past_context=cfg.past_context, max_queue_frames=cfg.max_queue_frames,
+                              finish=FinishConfig(root=cfg.root, foot_lock=cfg.foot_lock))
         s = Stream(msg.stream, conn, pipe, StreamCounters(msg.stream, msg.mode, cfg.latency_samples),
                    Sequencer(self.clock))
         self.streams[msg.stream] = s
         conn.streams.add(msg.stream)
         self._both(s, m.StreamOpened(stream=msg.stream, style_id=style.style_id, body_id=body_id, mode=msg.mode,
                                      chunk_frames=CHUNK, fps=20.0, latency_frames=pipe.latency_frames,
-                                     hop=msg.hop, lookahead=msg.lookahead, reply_to=msg.msg_id))
+                                     hop=msg.hop, lookahead=msg.lookahead, reply_to=msg.msg_id,
+                                     rest_offsets=body_rest(body), parents=m.C.PARENTS))
         self.log.info("stream_opened", stream=msg.stream, mode=msg.mode, style=style.style_id, body=body_id,
                       source=msg.source.kind, fps=msg.fps)
 
     def _on_window(self, conn: Connection, msg: m.Window, now: float) -> None:
         s = self._own(conn, msg)
-        try:
-            s.pipe.check(msg)
-            if len(self.pending) >= self.config.max_pending_windows:
-                raise ProtocolError(E.OVERLOADED, f"{len(self.pending)} model windows are waiting; retry later")
-        except ProtocolError as exc:
-            if exc.code == E.OVERLOADED:
-                s.counters.dropped += msg.num_frames
-            raise
+        check_window(s.pipe, msg)  # the pipeline's checks, features on a rig, a rig's joint order
+        # a refused window is not consumed: the stream expects the same first_frame again
+        check_window_budget(self.budgets, self.pending, conn.ident, self._queued_bytes(conn), window_bytes(msg),
+                            self.batch_timer, self.config.max_batch)
         s.counters.frames_in += msg.num_frames
         self._queue(s.pipe.feed(msg, now))
 
@@ -358,6 +407,7 @@ class Worker:
         s = self._own(conn, msg)
         crossfade = self.config.default_crossfade if msg.crossfade is None else msg.crossfade
         extra: dict[str, str] = {}
+        rest = None
         if isinstance(msg, m.SetStyle):
             ref = self.styles.resolve(msg.style, msg.caption)
             eff = s.pipe.change(style=ref, crossfade=crossfade)
@@ -366,9 +416,11 @@ class Worker:
             body = self.bodies.resolve(msg.target)
             eff = s.pipe.change(body=body, crossfade=crossfade)
             extra["body_id"] = body[0]
+            rest = body_rest(body[1])
         else:
             eff = s.pipe.change(alpha=msg.alpha, crossfade=crossfade)
-        self._both(s, m.Ack(stream=s.sid, of=msg.TYPE, effective_frame=eff, reply_to=msg.msg_id, **extra))
+        self._both(s, m.Ack(stream=s.sid, of=msg.TYPE, effective_frame=eff, reply_to=msg.msg_id, rest_offsets=rest,
+                            **extra))
         self.log.info("change", stream=s.sid, of=msg.TYPE, effective_frame=eff, **extra)
 
     def _on_stats(self, conn: Connection, msg: m.StatsRequest, now: float) -> None:
@@ -376,21 +428,49 @@ class Worker:
             own = [self._own(conn, msg)]
         else:
             own = [self.streams[sid] for sid in sorted(conn.streams) if sid in self.streams]
-        self._send(conn, m.StatsReply(
-            stream=msg.stream, uptime_s=max(self.clock() - self.started, 0.0), open_streams=len(self.streams),
+        self._send(conn, m.StatsReply(  # only about this connection's own streams
+            stream=msg.stream, uptime_s=max(self.clock() - self.started, 0.0), open_streams=len(conn.streams),
             streams=tuple(s.counters.as_message(s.pipe.queue_depth) for s in own), reply_to=msg.msg_id))
 
     # ------------------------------------------------------------------------------ compute
 
     def _queue(self, jobs: list[Job]) -> None:
-        self.pending.extend(jobs)
+        if jobs:
+            s = self.streams.get(jobs[0].pipe.stream)
+            self.pending.extend(s.conn.ident if s is not None else b"", jobs)
+
+    def _queued_bytes(self, conn: Connection) -> int:
+        """Input bytes this connection's streams buffer (canonical frames, float32 positions)."""
+        return sum(self.streams[sid].pipe.queue_depth for sid in conn.streams if sid in self.streams) * FRAME_BYTES
+
+    def _evict_one(self) -> bool:
+        """Make room in a full connection table: drop the idlest connection without streams."""
+        ident = evictable(self.conns, lambda c: bool(c.streams))
+        if ident is None:
+            return False
+        del self.conns[ident]
+        self.log.info("connection_evicted", reason="connection table full")
+        return True
+
+    def _refuse(self, ident: bytes, payload: list[Any]) -> None:
+        """Answer a peer the full connection table cannot take (it is not registered)."""
+        try:
+            msg = decode(payload, self.config.limits, accept=m.CLIENT_TYPES)
+            to = msg.msg_id
+        except ProtocolError:
+            to = None
+        exc = Overloaded(f"the worker serves {len(self.conns)} connections with open streams (max_connections = "
+                         f"{self.config.max_connections}); retry later", 1000)
+        err = error_from(exc, reply_to=to)
+        object.__setattr__(err, "retry_after_ms", exc.retry_after_ms)
+        self._router.send_multipart([ident, *encode(Sequencer(self.clock).stamp(err))], copy=False)
 
     def _run_batches(self) -> None:
         while self.pending:
             batch: list[Job] = []
             runs = 0
             while self.pending and runs < self.config.max_batch:
-                job = self.pending[0]
+                job = self.pending.peek()  # the next connection's turn (round-robin)
                 need = 1 if job.weights is None else 2
                 if batch and runs + need > self.config.max_batch:
                     break
@@ -422,6 +502,7 @@ class Worker:
                 self._fail(job, exc)
             return
         end = self.clock()
+        self.batch_timer.add(end - start)
         self.batches += 1
         self.windows_run += len(inputs)
         by_job: dict[int, list[np.ndarray]] = {}
@@ -447,7 +528,7 @@ class Worker:
         send = self.clock()
         msg = m.Frames(stream=s.sid, frame_index=block.frame_index, source_frame=block.source_frame,
                        positions=block.positions, rotations=block.rotations, root=block.root,
-                       heading=block.heading, final=block.final,
+                       heading=block.heading, final=block.final, rest_offsets=frames_rest(s.pipe, block.positions),
                        timings={"recv": block.ready_t, "start": start, "end": end, "send": send})
         self._both(s, msg)
         s.counters.frames_out += len(block.frame_index)
@@ -461,7 +542,8 @@ class Worker:
         if isinstance(exc, ProtocolError):
             err = error_reply(exc.code, exc.detail[:300], fatal=True, stream=s.sid)
         else:
-            err = error_reply(E.INTERNAL, f"stream {s.sid!r} failed: {type(exc).__name__}: {str(exc)[:200]}",
+            err = error_reply(E.INTERNAL, f"stream {s.sid!r} failed computing its frames (the worker's log has the "
+                              "details)",
                               fatal=True, stream=s.sid)
         self._both(s, err)
         s.counters.errors += 1
@@ -471,12 +553,16 @@ class Worker:
         if s.closing is not None and s.pipe.jobs_done >= s.pipe.jobs_made:
             self._close_stream(s, s.closing)
 
-    def _close_stream(self, s: Stream, reason: str) -> None:
+    def _close_stream(self, s: Stream, reason: str, reach: bool = True) -> None:
         for job in self.pending:
             if job.pipe is s.pipe:
                 job.cancelled = True
-        self._both(s, m.Closed(stream=s.sid, reason=reason, frames_in=s.counters.frames_in,
-                               frames_out=s.counters.frames_out))
+        closed = m.Closed(stream=s.sid, reason=reason, frames_in=s.counters.frames_in,
+                          frames_out=s.counters.frames_out, reply_to=s.close_reply)
+        if reach:
+            self._both(s, closed)
+        else:  # the peer is gone: only the PUB copy goes out
+            self._publish(s, closed)
         self.streams.pop(s.sid, None)
         s.conn.streams.discard(s.sid)
         self.log.info("stream_closed", stream=s.sid, reason=reason, frames_in=s.counters.frames_in,
@@ -495,6 +581,26 @@ class Worker:
                         self._close_stream(s, "idle")
                 del self.conns[ident]
                 self.log.info("connection_idle", client=conn.client, silent_s=round(now - conn.last_seen, 3))
+
+    def _check_liveness(self) -> None:
+        """Probe connections after a transport disconnect, and those with streams the worker has been
+        silent to for ``probe_s``; an unreachable one loses its streams (``closed``, ``disconnect``)."""
+        if self.watch is None:
+            return
+        lost = self.watch.lost()
+        now = self.clock()
+        for ident, conn in list(self.conns.items()):
+            if not lost and not (conn.streams and now - conn.last_sent >= self.config.probe_s):
+                continue
+            conn.last_sent = now
+            if reachable(self._router, ident, encode(conn.out.stamp(m.Heartbeat()))):
+                continue
+            for sid in sorted(conn.streams):
+                s = self.streams.get(sid)
+                if s is not None:
+                    self._close_stream(s, "disconnect", reach=False)
+            del self.conns[ident]
+            self.log.info("connection_lost", client=conn.client)
 
     # ------------------------------------------------------------------------------ helpers
 

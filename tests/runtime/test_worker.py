@@ -20,6 +20,7 @@ import zmq
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.client import AsyncClient, Client, ClientError
 from morphostyle.protocol.codec import decode_pub, encode
+from morphostyle.protocol.errors import ProtocolError
 from morphostyle.protocol.limits import Limits
 from morphostyle.runtime.clock import ManualClock
 from morphostyle.runtime.config import WorkerConfig
@@ -151,7 +152,9 @@ def test_every_worker_error_is_typed_and_changes_nothing_else(st, walk):
         assert code(lambda: c.open_stream("x", target="giant")) == "unknown_preset"
         assert code(lambda: c.open_stream("x", style=m.Style(kind="cached", style_id="ref:nope"))) == "unknown_style_id"
         assert code(lambda: c.open_stream("x", source=m.Source(kind="rig", name="nope"))) == "unknown_rig"
-        assert code(lambda: c.open_stream("x", target=[0.5] * 4)) == "input_mismatch"
+        with pytest.raises(ProtocolError) as bad_beta:  # Target.beta has exactly 6 values (SPEC 1.1): bad_field
+            c.open_stream("x", target=[0.5] * 4)
+        assert bad_beta.value.code == "bad_field"
         assert code(lambda: c.set_alpha("nope", 1.0)) == "unknown_stream"
         c.open_stream("second", fps=30.0)
         assert code(lambda: c.open_stream("third", fps=30.0)) == "too_many_streams"
@@ -188,7 +191,7 @@ def test_every_worker_error_is_typed_and_changes_nothing_else(st, walk):
 
 def test_vanished_client_streams_are_closed_after_the_heartbeat_timeout(st, walk):
     clock = ManualClock()
-    with start(st, clock=clock, heartbeat_s=5.0) as w:
+    with start(st, clock=clock, heartbeat_s=5.0, watch_disconnects=False) as w:  # the idle path alone
         sub = zmq.Context.instance().socket(zmq.SUB)
         sub.setsockopt(zmq.SUBSCRIBE, b"")
         sub.connect(w.pub_endpoint)

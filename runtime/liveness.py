@@ -1,0 +1,65 @@
+"""Liveness of the worker's peers: transport events and probes, so a dead peer's streams go at once.
+
+A client killed with ``kill -9`` says nothing; without help its streams would stay reserved until
+the idle timeout. ``PeerWatch`` listens to the ROUTER socket's ZeroMQ monitor: when the transport
+reports a lost connection (``EVENT_DISCONNECTED``) the worker probes its connections, and it also
+probes any connection it has sent nothing to for ``probe_s`` (the worker's half of the two-way
+heartbeat). A probe is an unsolicited ``heartbeat`` sent with ``ZMQ_ROUTER_MANDATORY`` set, which
+makes ZeroMQ raise ``EHOSTUNREACH`` for a routing id it no longer has a connection for; such a
+peer is gone and its streams are closed with reason ``disconnect``. A full send queue (``EAGAIN``)
+means a slow peer, not a dead one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import zmq
+from zmq.utils.monitor import recv_monitor_message
+
+
+class PeerWatch:
+    """The ROUTER's monitor socket: ``lost()`` says whether a connection dropped since the last call."""
+
+    def __init__(self, router: zmq.Socket) -> None:
+        self.router = router
+        self.monitor: zmq.Socket | None = router.get_monitor_socket(zmq.EVENT_DISCONNECTED)
+
+    def lost(self) -> bool:
+        """True when the transport reported a lost connection since the last call (drains the events)."""
+        seen = False
+        mon = self.monitor
+        while mon is not None:
+            try:
+                event = recv_monitor_message(mon, zmq.NOBLOCK)
+            except zmq.Again:
+                break
+            if event.get("event") == zmq.EVENT_DISCONNECTED:
+                seen = True
+        return seen
+
+    def close(self) -> None:
+        if self.monitor is not None:
+            try:
+                self.router.disable_monitor()
+            except zmq.ZMQError:
+                pass
+            self.monitor.close(linger=0)
+            self.monitor = None
+
+
+def reachable(router: zmq.Socket, ident: bytes, frames: Sequence[Any]) -> bool:
+    """Send ``frames`` to ``ident`` without blocking; False when ZeroMQ has no connection for it."""
+    router.setsockopt(zmq.ROUTER_MANDATORY, 1)
+    try:
+        router.send_multipart([ident, *frames], zmq.NOBLOCK, copy=False)
+    except zmq.Again:
+        return True  # its queue is full: slow, not gone
+    except zmq.ZMQError as exc:
+        if exc.errno == zmq.EHOSTUNREACH:
+            return False
+        raise
+    finally:
+        router.setsockopt(zmq.ROUTER_MANDATORY, 0)
+    return True
