@@ -278,7 +278,9 @@ class Client(ClientCore):
             self.hello()
             for sid in list(self.book.streams):
                 open_kw, windows, close = self.book.plan(sid)
+                next_frame = self.next_frame.get(sid, 0)  # the user's numbering goes on
                 self.request(self.open_msg(sid, **open_kw), m.StreamOpened)
+                self.next_frame[sid] = next_frame
                 for w in windows:
                     self.send(w)
                 if close is not None:

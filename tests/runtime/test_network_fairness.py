@@ -1,0 +1,144 @@
+"""Fairness and hard edges of the worker over real loopback sockets: one greedy connection cannot
+starve another (per-connection budgets, overloaded with retry_after_ms, a refused window is not
+consumed), stream slots are reserved for newcomers, a full connection table answers instead of
+staying silent, an oversized message is answered too_large on a connection that stays usable, and
+numbers outside their sane range are refused (fps = 5e-324)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import torch
+import zmq
+
+from morphostyle.protocol import messages as m
+from morphostyle.protocol.client import Client, ClientError
+from morphostyle.protocol.codec import Sequencer, decode, encode
+from morphostyle.protocol.limits import LIMIT_CEILINGS
+from morphostyle.runtime.config import WorkerConfig
+from morphostyle.runtime.log import JsonLog
+from morphostyle.runtime.worker import Worker
+
+
+@pytest.fixture(scope="module")
+def st():
+    from morphostyle.model.infer.stylizer import Stylizer
+
+    torch.set_num_threads(1)
+    return Stylizer.untrained(seed=0)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    from tests_helpers import synthetic_walk
+
+    return synthetic_walk(400, fps=20.0).astype(np.float32)
+
+
+def start(st, **cfg):
+    return Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub=None, **cfg), log=JsonLog.null()).run_in_thread()
+
+
+def test_a_greedy_connection_does_not_starve_a_healthy_one(st, walk):
+    with start(st) as w:
+        greedy, healthy = Client(w.endpoint), Client(w.endpoint)
+        sids = [f"g{i}" for i in range(16)]
+        for sid in sids:
+            greedy.open_stream(sid, fps=20.0, mode="stream", hop=1, lookahead=0)
+        healthy.open_stream("h", fps=20.0, mode="stream", hop=10, lookahead=4)
+        for i in range(0, 200, 5):
+            for sid in sids:  # 16 streams fed as fast as the socket takes it
+                for k in range(i, i + 5):
+                    greedy.send_window(sid, first_frame=k, positions=walk[k : k + 1])
+            healthy.send_window("h", positions=walk[i : i + 5])
+        healthy.close_stream("h")
+        frames = list(healthy.frames("h", timeout=120))
+        idx = np.concatenate([f.frame_index for f in frames])
+        assert np.array_equal(idx, np.arange(200))  # every window taken, in order
+        assert not [x for x in healthy.inbox if isinstance(x, m.Error)]
+        greedy.drain()
+        errors = [x for x in greedy.inbox if isinstance(x, m.Error)]
+        over = [e for e in errors if e.code == "overloaded"]
+        assert over and all(e.retry_after_ms is not None and e.retry_after_ms >= 1 for e in over)
+        assert {e.code for e in errors} <= {"overloaded", "out_of_order"}
+        # a refused window is not consumed: the same first_frame is taken once there is room
+        first = min(over, key=lambda e: e.offending_seq)
+        sid = first.stream
+        taken = greedy.stats(sid).streams[0].frames_in
+        time.sleep(first.retry_after_ms / 1000 + 0.5)
+        greedy.inbox.clear()
+        greedy.send_window(sid, first_frame=taken, positions=walk[taken : taken + 1])
+        assert greedy.stats(sid).streams[0].frames_in == taken + 1
+        assert not [x for x in greedy.inbox if isinstance(x, m.Error)]
+
+
+def test_stream_slots_are_reserved_for_newcomers(st):
+    with start(st) as w:
+        hogs = [Client(w.endpoint) for _ in range(4)]
+        opened = 0
+        for n, c in enumerate(hogs):
+            for i in range(16):
+                try:
+                    c.open_stream(f"h{n}-{i}", fps=20.0)
+                    opened += 1
+                except ClientError as exc:
+                    assert exc.code == "too_many_streams"
+        assert opened == 64 - 8  # the last 8 slots are kept
+        newcomers = [Client(w.endpoint) for _ in range(4)]  # (kept: a closed client loses its streams)
+        for k, c in enumerate(newcomers):  # four newcomers get two streams each
+            c.open_stream(f"n{k}-0", fps=20.0)
+            c.open_stream(f"n{k}-1", fps=20.0)
+        with pytest.raises(ClientError) as e:
+            Client(w.endpoint).open_stream("late", fps=20.0)
+        assert e.value.code == "too_many_streams"
+
+
+def test_a_full_connection_table_evicts_idle_peers_and_answers_instead_of_silence(st):
+    with start(st, max_connections=4) as w:
+        idle = [Client(w.endpoint) for _ in range(6)]  # no streams: evicted as newcomers arrive
+        assert len(w.conns) <= 4
+        busy = [Client(w.endpoint) for _ in range(4)]
+        for i, c in enumerate(busy):
+            c.open_stream(f"b{i}", fps=20.0)
+        with pytest.raises(ClientError) as e:
+            Client(w.endpoint, timeout=5)  # its hello is answered, not dropped
+        assert e.value.code == "overloaded" and e.value.error.retry_after_ms >= 1
+        busy[0].stats()  # the served connections are untouched
+        for c in idle + busy:
+            c.close()
+
+
+def test_an_oversized_message_is_answered_too_large_and_the_connection_stays(st):
+    with start(st) as w:
+        sock = zmq.Context.instance().socket(zmq.DEALER)
+        sock.connect(w.endpoint)
+        seq = Sequencer()
+        hello = encode(seq.stamp(m.Hello(client="t", msg_id="h0")))
+        sock.send_multipart(hello)
+        assert isinstance(decode(sock.recv_multipart(), LIMIT_CEILINGS), m.Welcome)
+        big = encode(seq.stamp(m.StatsRequest(msg_id="big")))
+        sock.send_multipart([*big, b"\0" * (9 * 1024 * 1024)])  # over max_message_bytes (8 MiB)
+        assert sock.poll(10000)
+        reply = decode(sock.recv_multipart(), LIMIT_CEILINGS)
+        assert isinstance(reply, m.Error) and reply.code == "too_large"
+        sock.send_multipart(encode(seq.stamp(m.StatsRequest(msg_id="s1"))))
+        assert sock.poll(10000)
+        assert isinstance(decode(sock.recv_multipart(), LIMIT_CEILINGS), m.StatsReply)
+        sock.close(0)
+
+
+@pytest.mark.parametrize("kw", [{"fps": 5e-324}, {"fps": 0.5},
+                                {"source": m.Source(kind="canonical", scale=1e-300)}])
+def test_numbers_outside_their_range_are_refused(st, walk, kw):
+    with start(st) as w:
+        c = Client(w.endpoint)
+        with pytest.raises(ClientError) as e:
+            c.open_stream("x", **({"fps": 20.0} | kw))
+        assert e.value.code == "bad_field"
+        c.open_stream("ok", fps=20.0)
+        for i in range(0, 200, 20):
+            c.send_window("ok", positions=walk[i : i + 20])
+        c.close_stream("ok")
+        assert sum(len(f.frame_index) for f in c.frames("ok", timeout=60)) == 200

@@ -1,0 +1,143 @@
+"""Liveness over real processes and sockets: kill -9 of a worker under several streams and a restart
+on the same endpoint (every stream resumes within 2 s, no frame lost or repeated on the client
+side), and a client process killed with kill -9 whose streams the worker frees at once (closed,
+reason disconnect)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+import zmq
+
+from morphostyle.protocol import messages as m
+from morphostyle.protocol.client import Client
+from morphostyle.protocol.codec import decode_pub
+from morphostyle.runtime.config import WorkerConfig
+from morphostyle.runtime.log import JsonLog
+from morphostyle.runtime.worker import Worker
+
+
+def free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def serve(bind: str) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "morphostyle", "serve", "--untrained", "--threads", "1",
+                             "--bind", bind, "--no-pub"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    line = proc.stdout.readline()
+    assert json.loads(line)["event"] == "listening", line
+    return proc
+
+
+@pytest.fixture(scope="module")
+def walk():
+    from tests_helpers import synthetic_walk
+
+    return synthetic_walk(400, fps=20.0).astype(np.float32)  # 20 s at the canonical rate
+
+
+def test_kill9_worker_restart_resumes_every_stream_without_loss_or_repeat(walk):
+    bind = f"tcp://127.0.0.1:{free_port()}"
+    proc = serve(bind)
+    sids = ("a", "b", "c")
+    got: dict[str, list[m.Frames]] = {sid: [] for sid in sids}
+    c = Client(bind, timeout=60)
+
+    def take(wait: float) -> None:
+        while (msg := c.recv(wait)) is not None:
+            if isinstance(msg, m.Frames):
+                got[msg.stream].append(msg)
+            wait = 0.0
+
+    try:
+        for sid in sids:
+            c.open_stream(sid, fps=20.0, mode="stream", hop=10, lookahead=4)
+        for i in range(0, 200, 10):
+            for sid in sids:
+                c.send_window(sid, positions=walk[i : i + 10])
+        deadline = time.monotonic() + 30
+        while min(sum(len(f.frame_index) for f in got[s]) for s in sids) < 150 and time.monotonic() < deadline:
+            take(0.2)
+        before = {s: sum(len(f.frame_index) for f in got[s]) for s in sids}
+        assert min(before.values()) >= 150
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        for i in range(200, 300, 10):  # sent while the worker is down: kept, sent by the resume
+            for sid in sids:
+                c.send_window(sid, positions=walk[i : i + 10])
+            take(0.01)
+        proc = serve(bind)
+        restarted = time.monotonic()
+        resumed: dict[str, float] = {}
+        counts = dict(before)
+        while len(resumed) < len(sids) and time.monotonic() < restarted + 10:
+            take(0.05)
+            for s in sids:
+                n = sum(len(f.frame_index) for f in got[s])
+                if n > counts[s] and s not in resumed and c.resumes:
+                    resumed[s] = time.monotonic() - restarted
+                counts[s] = n
+        assert set(resumed) == set(sids) and max(resumed.values()) < 2.0, resumed
+        for i in range(300, 400, 10):
+            for sid in sids:
+                c.send_window(sid, positions=walk[i : i + 10])
+        for sid in sids:
+            c.close_stream(sid)
+        for sid in sids:
+            got[sid].extend(c.frames(sid, timeout=60))
+        for sid in sids:
+            idx = np.concatenate([f.frame_index for f in got[sid]])
+            src = np.concatenate([f.source_frame for f in got[sid]])
+            assert np.array_equal(idx, np.arange(len(idx))), sid  # no frame lost, none repeated
+            assert len(idx) == 400 and np.all(np.diff(src) >= 0) and src[-1] == 399, sid
+        assert c.resumes == 1
+    finally:
+        c.close()
+        proc.kill()
+        proc.wait(10)
+
+
+def test_kill9_client_frees_its_streams_at_once():
+    torch.set_num_threads(1)
+    from morphostyle.model.infer.stylizer import Stylizer
+
+    st = Stylizer.untrained(seed=0)
+    cfg = WorkerConfig(bind="tcp://127.0.0.1:0", pub="tcp://127.0.0.1:0", heartbeat_s=60.0)
+    with Worker(st, cfg, log=JsonLog.null()).run_in_thread() as w:
+        sub = zmq.Context.instance().socket(zmq.SUB)
+        sub.setsockopt(zmq.SUBSCRIBE, b"")
+        sub.connect(w.pub_endpoint)
+        time.sleep(0.3)
+        code = ("import sys, time; from morphostyle.protocol.client import Client; c = Client(sys.argv[1]); "
+                "[c.open_stream(f'k{i}', fps=20.0) for i in range(3)]; print('open', flush=True); time.sleep(60)")
+        child = subprocess.Popen([sys.executable, "-c", code, w.endpoint], stdout=subprocess.PIPE, text=True)
+        assert child.stdout.readline().strip() == "open"
+        assert len(w.streams) == 3
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(10)
+        killed = time.monotonic()
+        reasons = {}
+        while len(reasons) < 3 and time.monotonic() < killed + 5:
+            if sub.poll(100):
+                msg = decode_pub(sub.recv_multipart())
+                if isinstance(msg, m.Closed):
+                    reasons[msg.stream] = msg.reason
+        assert reasons == {"k0": "disconnect", "k1": "disconnect", "k2": "disconnect"}
+        assert time.monotonic() - killed < 2.0 and not w.streams  # not 3 x heartbeat_s = 180 s
+        again = Client(w.endpoint)
+        again.open_stream("k0", fps=20.0)  # the id is free at once
+        again.close()
+        sub.close(0)
