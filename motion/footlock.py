@@ -123,11 +123,13 @@ class FootLocker:
         self.gates = [ContactGate(self.cfg) for _ in range(4)]  # l ankle, l toe, r ankle, r toe
         self.locks = [_Lock() for _ in range(4)]
 
-    def process(self, positions: np.ndarray, contacts: np.ndarray) -> np.ndarray:
-        """(T, 22, 3) positions, (T, 4) contacts -> (T, 22, 3) with feet locked and above the floor."""
+    def process(self, positions: np.ndarray, contacts: np.ndarray, lengths: np.ndarray | None = None) -> np.ndarray:
+        """(T, 22, 3) positions, (T, 4) contacts -> (T, 22, 3) with feet locked and above the floor.
+
+        ``lengths`` (T, 22) gives per-frame bone lengths (a body fade); default the locker's ``bones``."""
         out = np.array(positions, dtype=np.float64, copy=True)
         for t in range(len(out)):
-            self._frame(out[t], contacts[t])
+            self._frame(out[t], contacts[t], self.bones if lengths is None else lengths[t])
         return out
 
     def contact_state(self) -> list[bool]:
@@ -150,12 +152,12 @@ class FootLocker:
             if lk.weight == 0.0:
                 lk.target = None
 
-    def _frame(self, p: np.ndarray, c: np.ndarray) -> None:  # p (22, 3) modified in place
+    def _frame(self, p: np.ndarray, c: np.ndarray, bones: np.ndarray) -> None:  # p (22, 3) modified in place
         cfg = self.cfg
         for side in (0, 1):
             hip, knee, ankle, toe = HIPS[side], KNEES[side], ANKLES[side], TOES[side]
             a, t = p[ankle].copy(), p[toe].copy()
-            l_foot = float(self.bones[toe])
+            l_foot = float(bones[toe])
             # where the foot would be planted now: shifted down so its lowest joint is on the floor
             drop = min(a[1], t[1]) - cfg.floor
             a_pin, t_pin = a - [0.0, drop, 0.0], t - [0.0, drop, 0.0]
@@ -174,8 +176,8 @@ class FootLocker:
             # the floor: neither foot joint below it
             for goal in (a_goal, t_goal):
                 goal[1] = max(goal[1], cfg.floor)
-            new_knee, a_reached = two_bone_ik(p[hip], p[knee], a, a_goal, float(self.bones[knee]),
-                                              float(self.bones[ankle]), cfg.max_reach)
+            new_knee, a_reached = two_bone_ik(p[hip], p[knee], a, a_goal, float(bones[knee]), float(bones[ankle]),
+                                              cfg.max_reach)
             # if the leg could not reach, the toe follows the reached ankle
             t_goal = t_goal + (a_reached - a_goal)
             t_goal = a_reached + l_foot * _normalize(t_goal - a_reached)

@@ -122,7 +122,7 @@ class StreamPipeline:
 
     def __init__(self, stream: str, converter: SourceConverter, fps: float, params: Params, *,
                  mode: str = "chunk", hop: int | None = None, lookahead: int | None = None, overlap: int = 32,
-                 past_context: int = 64, max_queue_frames: int = 4096) -> None:
+                 past_context: int = 64, max_queue_frames: int = 4096, finish: W.FinishConfig | None = None) -> None:
         self.stream = stream
         self.converter = converter
         self.fps = float(fps)
@@ -147,7 +147,8 @@ class StreamPipeline:
         self.flushed = False
         self.out_next = 0  # next output frame index
         self.crossfade = W.TailCrossFade()  # rows the last job computed beyond what it emitted
-        self.finisher = W.Finisher()  # root, fitted rest and floor, block to block
+        self.finisher = W.Finisher(finish)  # root, fitted rest, floor, foot locks, root tracking, block to block
+        self.frame0: tuple[np.ndarray, np.ndarray] | None = None  # the output world seen from the source's
 
     # ------------------------------------------------------------------------------- input
 
@@ -193,6 +194,8 @@ class StreamPipeline:
                 self._buf = np.zeros((0, F.FEATURE_DIM))
         else:
             new = self.resampler.push(self.converter.to_canonical(window))  # (K, 22, 3)
+            if self.frame0 is None and len(new):
+                self.frame0 = W.source_frame(np.asarray(new[0], np.float64))
         self.n_src += window.num_frames
         if len(new):
             self._buf = np.concatenate([self._buf, new]) if len(self._buf) else np.array(new)
@@ -273,16 +276,28 @@ class StreamPipeline:
         self.jobs_done += 1
         skeleton = job.params.body.skeleton
         if not outs:  # the last frame alone
-            return self._block(self.finisher.last_frame(skeleton), job)
+            return self._block(self.finisher.last_frame(skeleton, self._reference(1)), job)
         out = outs[0].astype(np.float64) if job.weights is None else W.mix(outs[0], outs[1], job.weights)  # (W, 263)
         rows = self.crossfade.rows(job.span, out)  # (N, 263)
+        reference = self._reference(len(rows) + int(job.final))  # (N [+1], 3) or None
+        contacts = job.feats[job.emit_from - job.start :][: len(rows), -4:] if len(rows) else None  # (N, 4) input's
         self._trim()
         if len(rows) == 0:
             return None
         w = np.ones(len(rows)) if job.weights is None else job.weights[job.emit_from - job.start :][: len(rows)]
         old_len = (job.fade.old.body if job.weights is not None else job.params.body).skeleton.bone_lengths
         lengths = W.mix(np.broadcast_to(old_len, (len(rows), NUM_JOINTS)), skeleton.bone_lengths, w)  # (N, 22)
-        return self._block(self.finisher.block(rows, lengths, skeleton, job.final), job)
+        return self._block(self.finisher.block(rows, lengths, skeleton, job.final, reference, contacts), job)
+
+    def _reference(self, n: int) -> np.ndarray | None:
+        """The performer's root for the next n output frames, in the output's world (positions streams)."""
+        if self.input_kind != "positions" or self.frame0 is None:
+            return None
+        a = self.out_next - self._buf_start
+        root = self._buf[max(a, 0) : a + n, 0]  # (<= n, 3)
+        if len(root) < n:  # the stream's very last frame: hold the last buffered root
+            root = np.concatenate([root, np.repeat(self._buf[-1:, 0], n - len(root), axis=0)])
+        return W.reference_root(root, self.frame0)
 
     def _trim(self) -> None:
         """Drop buffered frames no job can need any more (the oldest pending job starts at most

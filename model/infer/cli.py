@@ -1,11 +1,13 @@
-"""The model's commands: ``morphostyle train ...`` (``train.py``) and ``morphostyle stylize ...``.
+"""The ``morphostyle stylize`` command.
 
 ``morphostyle stylize content.bvh --style proud|ref.bvh --body child|"a tall heavy man" --alpha 0.5
 [--caption TEXT] [--weights DIR] [--rig NAME] -o out.bvh|out.npz`` loads the shipped checkpoints
 (``Stylizer.load``), converts the content (and a reference BVH) to canonical motion at 20 fps
-(``motion.convert.load_canonical``), stylises it onto the body and writes a BVH of the target
-skeleton (``BVH.from_skeleton`` + ``write_bvh``) or an ``.npz`` (joints, local rotations, 263
-features, rest offsets and parents, beta, alpha, fps; no pickle). Every bad argument (missing or
+(``motion.convert.load_canonical``), stylises it onto the body (foot locking, root following
+the input by default) and writes a BVH of the target skeleton or an ``.npz`` through
+``motion.output.write_motion``: at the source's frame rate unless ``--fps`` says otherwise, a
+T-pose rest with Mixamo names unless ``--rest``/``--names`` say otherwise, one ``.npz`` schema
+(``motion.output.NPZ_SCHEMA``; no pickle). Every bad argument (missing or
 unreadable file, unknown style or body preset, alpha outside [0, 2], an output that is not .bvh/.npz
 or cannot be written) ends with one ``morphostyle: error: ...`` line and exit code 1, never a
 traceback.
@@ -18,18 +20,6 @@ import os
 from pathlib import Path
 
 from morphostyle.errors import ConfigError, DataError
-
-OUTPUT_SUFFIXES = (".bvh", ".npz")
-
-
-def _check_output(path: Path) -> None:
-    if path.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise ConfigError(f"output {path} must end in .bvh or .npz")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise DataError(f"cannot write {path}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK) or (path.exists() and (path.is_dir() or not os.access(path, os.W_OK))):
-        raise DataError(f"cannot write {path}: permission denied or not a file")
 
 
 def _check_input(path: str, what: str) -> Path:
@@ -46,8 +36,9 @@ def _looks_like_file(style: str) -> bool:
 def stylize_command(args) -> int:
     import numpy as np
 
-    out = Path(args.output)
-    _check_output(out)
+    from morphostyle.motion.output import check_output
+
+    out = check_output(args.output)
     alpha = args.alpha
     if alpha is not None and (not math.isfinite(alpha) or not 0.0 <= alpha <= 2.0):
         raise ConfigError(f"--alpha must be in [0, 2], got {alpha}")
@@ -58,46 +49,34 @@ def stylize_command(args) -> int:
     import torch
 
     from morphostyle.model.checkpoint import WEIGHTS_DIR
-    from morphostyle.model.infer.stylizer import Stylizer
-    from morphostyle.motion.bvh import BVH, write_bvh
+    from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
+    from morphostyle.model.infer.windows import FinishConfig
     from morphostyle.motion.convert import load_canonical
+    from morphostyle.motion.output import write_motion
 
     torch.set_num_threads(max(1, args.threads))
-    st = Stylizer.load(args.weights or WEIGHTS_DIR)
+    finish = FinishConfig(root=args.root, foot_lock=not args.no_foot_lock, contacts=args.contacts)
+    st = Stylizer.load(args.weights or WEIGHTS_DIR, StylizerConfig(finish=finish))
     style: str | np.ndarray = args.style
     if _looks_like_file(args.style):
         style = load_canonical(args.style, rig=args.rig).positions
     elif args.style not in st.presets:
         raise ConfigError(f"unknown style preset {args.style!r}",
                           f"use a reference .bvh or one of: {', '.join(st.presets)}")
-    content = load_canonical(args.content, rig=args.rig).positions  # (T, 22, 3)
-    res = st.stylize(content, style, args.body, alpha, args.caption)
+    motion = load_canonical(args.content, rig=args.rig)
+    res = st.stylize(motion.positions, style, args.body, alpha, args.caption)  # (T, 22, 3) at 20 fps in
     for msg in res.body.messages:
         print(f"body: {msg}")
-    try:
-        if out.suffix.lower() == ".bvh":
-            bvh = BVH.from_skeleton(res.rest, res.rotations, res.joints[:, 0], fps=20.0)
-            write_bvh(out, bvh)
-        else:
-            import io
-
-            buf = io.BytesIO()
-            np.savez(buf, joints=res.joints, rotations=res.rotations, features=res.features,
-                     rest_offsets=res.rest.offsets, parents=np.asarray(res.rest.parents),
-                     names=np.asarray(res.rest.names, dtype=str), beta=res.body.beta,
-                     alpha=np.float64(res.alpha), fps=np.float64(20.0))
-            out.write_bytes(buf.getvalue())
-    except OSError as err:
-        raise DataError(f"cannot write {out}: {err.strerror or err}") from err
-    print(f"wrote {out}: {len(res.joints)} frames at 20 fps, style {args.style}, body {res.body.label}, "
+    fps = args.fps if args.fps is not None else motion.source_fps  # the source's rate unless asked otherwise
+    path, frames, fps = write_motion(out, res.rest, res.rotations, res.joints[:, 0], 20.0, fps, args.rest, args.names,
+                                     extra={"features": res.features, "beta": res.body.beta,
+                                            "alpha": np.asarray(res.alpha)})
+    print(f"wrote {path}: {frames} frames at {fps:g} fps, style {args.style}, body {res.body.label}, "
           f"alpha {res.alpha:g}")
     return 0
 
 
 def register(sub) -> None:
-    from morphostyle.model.train import common as train
-
-    train.register(sub)
     p = sub.add_parser("stylize", help="restyle a BVH clip and refit it to a body",
                        description="Stylise content motion with a style preset or reference onto a target body.")
     p.add_argument("content", help="content motion (.bvh, or archive.zip::member.bvh)")
@@ -108,5 +87,22 @@ def register(sub) -> None:
     p.add_argument("--rig", default=None, help="rig map of the input BVH files (default: detected)")
     p.add_argument("--weights", default=None, help="checkpoint folder (default: the shipped model/weights)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
-    p.add_argument("-o", "--output", required=True, help="output .bvh or .npz")
+    p.add_argument("-o", "--output", required=True, help="output .bvh or .npz (schema: motion/output.py)")
+    add_output_options(p)
+    p.add_argument("--root", choices=["source", "model"], default="source",
+                   help="where the output root goes: 'source' follows the input's root path (default), "
+                        "'model' integrates the model's root velocities")
+    p.add_argument("--contacts", choices=["output", "input"], default="output",
+                   help="foot contacts the foot locking reads: the stylised motion's (default) or the input's")
+    p.add_argument("--no-foot-lock", action="store_true", help="no foot locking (feet may slide and float)")
     p.set_defaults(func=stylize_command)
+
+
+def add_output_options(p) -> None:
+    """--fps, --rest and --names for every command that writes motion (motion/output.py)."""
+    p.add_argument("--fps", type=float, default=None,
+                   help="output frame rate (default: the source's; the model works at 20 fps, frames are slerped)")
+    p.add_argument("--rest", choices=["tpose", "canonical"], default="tpose",
+                   help="BVH rest pose: 'tpose' (arms out along +-X, head up; default) or 'canonical' (HumanML3D's)")
+    p.add_argument("--names", choices=["mixamo", "unity", "smpl"], default="mixamo",
+                   help="BVH joint names (default mixamo: Blender and engines map them to a humanoid)")

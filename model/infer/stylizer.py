@@ -26,7 +26,7 @@ Conventions: Y up, +Z forward, metres, 20 fps, quaternions (w, x, y, z).
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +56,9 @@ class StylizerConfig:
     style_cache: int = 256  # style codes kept (LRU)
     body_cache: int = 64  # bodies kept (LRU)
     device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
+    # finishing beyond exact bones: foot locking, floor, root tracking (windows.FinishConfig); offline the
+    # output root follows the input's root path ("source"), so a restyled clip stays where the input went
+    finish: W.FinishConfig = field(default_factory=lambda: W.FinishConfig(root="source"))
 
 
 @dataclass(frozen=True)
@@ -351,7 +354,7 @@ class Stylizer:
         branch joints are made rigid, as in every training clip)."""
         rows = np.asarray(feats, np.float64)  # (N, 263)
         lengths = np.broadcast_to(body.skeleton.bone_lengths, (len(rows), NUM_JOINTS))  # (N, 22)
-        done = W.place_on_floor(W.Finisher().block(rows, lengths, body.skeleton, final=True))
+        done = W.place_on_floor(W.Finisher(self.config.finish).block(rows, lengths, body.skeleton, final=True))
         return Stylized(done.positions, done.rotations, done.rest, feats, body, alpha)
 
     def stylize(self, content: np.ndarray, style: str | np.ndarray, body: str | np.ndarray | Body = "neutral",
@@ -363,7 +366,10 @@ class Stylizer:
         code = self.style_code(style, caption)
         feats = self.features_of(content)  # (T - 1, 263)
         spans = self.plan.clip_spans(len(feats))
-        rows, done = W.finish_clip(spans, self._run_spans(feats, spans, code, b, a), b.skeleton)
+        content = np.asarray(content, np.float64)
+        reference = W.reference_root(content[:, 0], W.source_frame(content[0]))  # (T, 3) the input's root path
+        rows, done = W.finish_clip(spans, self._run_spans(feats, spans, code, b, a), b.skeleton, self.config.finish,
+                                   reference, feats[:, -4:])
         return Stylized(done.positions, done.rotations, done.rest, rows.astype(np.float32), b, a)
 
     def cache_stats(self) -> dict[str, int]:

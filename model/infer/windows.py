@@ -30,6 +30,12 @@ The steps, each its own function or class, in the order the motion goes through 
    d. IK on that rest gives the local rotations (``solve_rotations``) and FK of them the output
       positions (``pose``), so the two always agree (branch joints rigid, as in training clips);
    e. floor: the lowest joint of the first block, before FK, is put at y = 0, then kept.
+   Between b and c, when ``FinishConfig`` asks for them (``motion/footlock.py``, frame-causal, so
+   block by block equals one call): root tracking (``root="source"``: the body follows the
+   performer's root path, ``reference``, at a bounded correction speed) and then contact-aware foot
+   locking on that floor (contacts from the decoded rows, or from the input's, ``contacts``), with
+   two-bone IK of the legs that keeps the bone lengths; after d, the toes' rotations are levelled so
+   the feet's End Sites point forward along the floor (``level_toes``).
 4. Offline only (``place_on_floor``): a whole clip is moved so that its lowest joint over all its
    frames is at y = 0, which a live stream cannot know in advance.
 
@@ -45,14 +51,16 @@ smoothed over +-80 frames; floor and facing are those of the extracted frames).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from morphostyle.errors import ConfigError
 from morphostyle.motion import features as F
+from morphostyle.motion.footlock import TOES, FootLockConfig, FootLocker, RootTrackConfig, RootTracker
 from morphostyle.motion.kinematics import fit_branch_rest, forward_kinematics, inverse_kinematics
 from morphostyle.motion.retarget import replay_directions
-from morphostyle.motion.rotations import qinv, qnormalize, qrot
+from morphostyle.motion.rotations import qbetween, qinv, qmul, qnormalize, qrot
 from morphostyle.motion.skeleton import NUM_JOINTS, PARENTS, Skeleton
 
 # ------------------------------------------------------------------------------------ 1. plan
@@ -214,6 +222,59 @@ def pose(rotations: np.ndarray, root: np.ndarray, rest_dirs: Skeleton, lengths: 
     return joints
 
 
+ROOT_MODES = ("model", "source")  # where the output root goes (FinishConfig.root)
+CONTACT_SOURCES = ("output", "input")  # which contacts the foot locker reads (FinishConfig.contacts)
+
+
+@dataclass(frozen=True)
+class FinishConfig:
+    """How frames are finished beyond exact bones and IK (the same for offline and streaming)."""
+
+    foot_lock: bool = True  # contact-aware foot locking and the floor (motion/footlock.py)
+    contacts: str = "output"  # "output": the decoded rows' contact channels; "input": the content's rows'
+    root: str = "model"  # "model": the root the model's velocities integrate to; "source": follow the performer
+    level_toes: bool = True  # the toes' End Sites point forward along the floor, not through it
+    lock: FootLockConfig = field(default_factory=FootLockConfig)
+    track: RootTrackConfig = field(default_factory=RootTrackConfig)
+
+    def __post_init__(self) -> None:
+        if self.root not in ROOT_MODES:
+            raise ConfigError(f"unknown root mode {self.root!r}", hint=f"use one of {', '.join(ROOT_MODES)}")
+        if self.contacts not in CONTACT_SOURCES:
+            raise ConfigError(f"unknown contact source {self.contacts!r}",
+                              hint=f"use one of {', '.join(CONTACT_SOURCES)}")
+
+
+def source_frame(first_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The output's world frame seen from the source's: (origin (3,), yaw quaternion (4,)) of the first
+    source pose (22, 3), as HumanML3D's placement puts the first frame (root xz at 0, facing +Z)."""
+    origin = first_pose[0] * np.array([1.0, 0.0, 1.0])
+    return origin, F.facing_rotation(first_pose - origin)
+
+
+def reference_root(source_root: np.ndarray, frame: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Source root positions (N, 3) in the source's world -> the output's world (N, 3), y kept."""
+    origin, q = frame
+    return qrot(np.broadcast_to(q, (len(source_root), 4)), np.asarray(source_root, np.float64) - origin)
+
+
+def level_toes(rotations: np.ndarray, root: np.ndarray, rest: Skeleton) -> np.ndarray:
+    """Local rotations (N, 22, 4) with each toe turned (about its own joint, so no position moves) until
+    the direction its End Site continues (its bone's rest direction) is horizontal."""
+    _, glob = forward_kinematics(rotations, root, rest.offsets, PARENTS)  # (N, 22, 4)
+    out = rotations.copy()
+    for toe in TOES:
+        e = rest.offsets[toe] / max(float(np.linalg.norm(rest.offsets[toe])), 1e-12)  # (3,) rest direction
+        u = qrot(glob[:, toe], np.broadcast_to(e, (len(root), 3)))  # (N, 3) world End Site direction
+        h = u * [1.0, 0.0, 1.0]
+        ok = np.linalg.norm(h, axis=-1) > 1e-6
+        h[ok] /= np.linalg.norm(h[ok], axis=-1, keepdims=True)
+        h[~ok] = u[~ok]
+        g_new = qmul(qbetween(u, h), glob[:, toe])  # (N, 4)
+        out[:, toe] = qnormalize(qmul(qinv(glob[:, PARENTS[toe]]), g_new))
+    return out
+
+
 @dataclass
 class Finished:
     """Output frames of one block (N frames)."""
@@ -234,41 +295,63 @@ class Finisher:
     """One clip's or stream's finishing state (see the module docstring, step 3): the root, the
     fitted rest and the floor carry from block to block."""
 
-    def __init__(self) -> None:
+    def __init__(self, config: FinishConfig | None = None) -> None:
+        self.cfg = config or FinishConfig()
         self.root_state = F.RootState()
         self.rest_dirs: Skeleton | None = None  # fitted to the first block, then kept
         self.floor: float | None = None  # y of the first block's lowest joint, then kept
         self.last: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None  # last frame, row, yaw, lengths
+        self.last_contacts: np.ndarray | None = None  # (4,) the contacts of the last row
+        self.locker: FootLocker | None = None  # made once the floor is known
+        self.tracker = RootTracker(F.FPS, self.cfg.track)
 
-    def block(self, rows: np.ndarray, lengths: np.ndarray, skeleton: Skeleton, final: bool) -> Finished:
+    def block(self, rows: np.ndarray, lengths: np.ndarray, skeleton: Skeleton, final: bool,
+              reference: np.ndarray | None = None, contacts: np.ndarray | None = None) -> Finished:
         """The next rows (N, 263) with their bone lengths (N, 22) on the target ``skeleton`` -> N frames,
-        N + 1 if ``final`` (the frame after the last row too)."""
+        N + 1 if ``final`` (the frame after the last row too).
+
+        ``reference`` (frames, 3): the performer's root for these frames in the output's world
+        (``reference_root``), used when the config's ``root`` is "source"; ``contacts`` (N, 4): the input
+        rows' foot contacts, used when its ``contacts`` is "input" (else the rows' own are used)."""
         pos, half, self.root_state = recover_block(rows, self.root_state)  # (N, 22, 3), (N,)
         self.last = (pos[-1].copy(), rows[-1].copy(), float(half[-1]), lengths[-1].copy())
+        c = np.asarray(rows[:, -4:] if contacts is None or self.cfg.contacts == "output" else contacts, np.float64)
+        self.last_contacts = c[-1].copy()
         if final:
             extra, h = extra_frame(pos[-1], rows[-1], half[-1])
             pos = np.concatenate([pos, extra[None]])
             half = np.concatenate([half, [h]])
             lengths = np.concatenate([lengths, lengths[-1:]])
-        return self._finish(pos, half, lengths, skeleton)
+            c = np.concatenate([c, c[-1:]])
+        return self._finish(pos, half, lengths, skeleton, c, reference)
 
-    def last_frame(self, skeleton: Skeleton) -> Finished:
+    def last_frame(self, skeleton: Skeleton, reference: np.ndarray | None = None) -> Finished:
         """Only the frame after the last row (every row went out already in earlier blocks)."""
         assert self.last is not None, "last_frame needs an earlier block"
         pos, row, half, lengths = self.last
         extra, h = extra_frame(pos, row, half)
-        return self._finish(extra[None], np.array([h]), lengths[None], skeleton)
+        return self._finish(extra[None], np.array([h]), lengths[None], skeleton, self.last_contacts[None], reference)
 
-    def _finish(self, pos: np.ndarray, half: np.ndarray, lengths: np.ndarray, skeleton: Skeleton) -> Finished:
+    def _finish(self, pos: np.ndarray, half: np.ndarray, lengths: np.ndarray, skeleton: Skeleton,
+                contacts: np.ndarray, reference: np.ndarray | None) -> Finished:
+        cfg = self.cfg
         pos = exact_bones(pos, lengths)  # (N, 22, 3)
+        if self.floor is None:
+            self.floor = float(pos[..., 1].min())
+        if cfg.root == "source" and reference is not None:
+            pos = self.tracker.process(pos, reference[: len(pos)])  # (N, 22, 3), horizontal only
+        if cfg.foot_lock:
+            if self.locker is None:
+                self.locker = FootLocker(skeleton.bone_lengths, replace(cfg.lock, floor=self.floor))
+            pos = self.locker.process(pos, contacts, lengths)  # (N, 22, 3), leg bones exact
         if self.rest_dirs is None:
             self.rest_dirs = fit_branch_rest(pos, skeleton)
         rest = self.rest_dirs.with_bone_lengths(skeleton.bone_lengths)
         rot = solve_rotations(pos, rest)  # (N, 22, 4)
-        if self.floor is None:
-            self.floor = float(pos[..., 1].min())
         root = pos[:, 0].copy()  # (N, 3)
         root[:, 1] -= self.floor
+        if cfg.level_toes:
+            rot = level_toes(rot, root, rest)
         return Finished(pose(rot, root, self.rest_dirs, lengths), rot, root, half, rest)
 
 
@@ -298,18 +381,25 @@ def stitch(spans: Sequence[Span], outs: Sequence[np.ndarray]) -> np.ndarray:
     return np.concatenate(rows) if rows else np.zeros((0, F.FEATURE_DIM))
 
 
-def finish_clip(spans: Sequence[Span], outs: Sequence[np.ndarray], skeleton: Skeleton) -> tuple[np.ndarray, Finished]:
+def finish_clip(spans: Sequence[Span], outs: Sequence[np.ndarray], skeleton: Skeleton,
+                config: FinishConfig | None = None, reference: np.ndarray | None = None,
+                contacts: np.ndarray | None = None) -> tuple[np.ndarray, Finished]:
     """Window outputs over a whole clip's spans (``WindowPlan.clip_spans``) on the target ``skeleton``
     -> the cross-faded rows (N, 263) and the finished clip (N + 1 frames), on the floor: what a
-    chunk-mode stream of the clip sends, block by block, then ``place_on_floor``."""
-    fade, fin = TailCrossFade(), Finisher()
+    chunk-mode stream of the clip sends, block by block, then ``place_on_floor``. ``reference``
+    (N + 1, 3) and ``contacts`` (N, 4) are the whole clip's (``Finisher.block``)."""
+    fade, fin = TailCrossFade(), Finisher(config)
     rows, blocks = [], []
+    at = 0  # first frame of the next block
     for span, out in zip(spans, outs, strict=True):
+        ref = None if reference is None else reference[at:]
         if span.empty:
-            blocks.append(fin.last_frame(skeleton))
+            blocks.append(fin.last_frame(skeleton, ref))
             continue
         r = fade.rows(span, np.asarray(out, np.float64))  # (n, 263)
         lengths = np.broadcast_to(skeleton.bone_lengths, (len(r), NUM_JOINTS))  # (n, 22)
         rows.append(r)
-        blocks.append(fin.block(r, lengths, skeleton, span.final))
+        c = None if contacts is None else contacts[at : at + len(r)]
+        blocks.append(fin.block(r, lengths, skeleton, span.final, ref, c))
+        at += len(r)
     return np.concatenate(rows), place_on_floor(concat(blocks))

@@ -215,8 +215,3 @@ def split_clips(cache, name: str, limit: int) -> list[dict]:
             by_ds.setdefault(c["dataset"], []).append(c)
         clips = [c for v in by_ds.values() for c in v[:limit]]
     return clips
-
-
-def register(sub) -> None:
-    """Transitional no-op: ``morphostyle train`` is registered by ``model.train.cli``. Kept only while
-    ``model/infer/cli.py`` still calls it; delete it together with that call."""

@@ -55,13 +55,14 @@ def test_cli_writes_a_bvh_on_the_target_body(tmp_path, walk_source):
     from morphostyle.motion.body.presets import preset
     from morphostyle.motion.body.shape_model import skeleton_for
     from morphostyle.motion.bvh import read_bvh
+    from morphostyle.motion.names import joint_names
     from morphostyle.motion.skeleton import bone_lengths_of
 
     out = tmp_path / "walk_tall.bvh"
     assert main(["stylize", walk_source, "--style", "elderly", "--body", "tall", "--alpha", "0.5",
                  "--threads", "1", "-o", str(out)]) == 0
     skel = skeleton_for(preset("tall"))
-    bvh = read_bvh(out, units="m").reordered(skel.names)
+    bvh = read_bvh(out, units="m").reordered(joint_names("mixamo"))  # the default name set
     pos, _ = bvh.global_positions()
     assert np.abs(bone_lengths_of(pos, bvh.parents)[:, 1:] - skel.bone_lengths[1:]).max() < 1e-3
     assert abs(pos[..., 1].min()) < 0.01

@@ -7,6 +7,8 @@ uses them): a stream of positions would have its features extracted window by wi
 not the same thing near window edges (see ``model/infer/windows.py``). The floor is the one
 documented difference: a stream fixes it by its first block (it cannot see the rest), the offline
 clip by its lowest joint over all frames, so the two differ by one vertical offset, removed here.
+Foot locking runs in both (it is frame-causal: the same frames whatever the blocks). A features
+stream has no performer root to follow, so the offline side runs with ``root="model"`` too.
 
 Tolerance 1e-5 m on positions and 1e-5 on quaternion components. Everything after the model
 (window plan, cross-fade, root recovery, bones, rest fit, IK, FK) is the same code in float64;
@@ -36,9 +38,10 @@ TOL = 1e-5
 @pytest.fixture(scope="module")
 def st():
     from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
+    from morphostyle.model.infer.windows import FinishConfig
 
     torch.set_num_threads(1)
-    return Stylizer.load(config=StylizerConfig(device="cpu"))
+    return Stylizer.load(config=StylizerConfig(device="cpu", finish=FinishConfig(root="model")))
 
 
 @pytest.fixture(scope="module")
