@@ -33,7 +33,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     st = _stylizer(args)
     cfg = WorkerConfig(bind=args.bind, pub=None if args.no_pub else args.pub, max_batch=args.max_batch,
-                       heartbeat_s=args.heartbeat)
+                       heartbeat_s=args.heartbeat, curve_secret=args.curve_secret, curve_allow=args.curve_allow,
+                       insecure=args.insecure, pub_hwm_frames=args.pub_hwm_frames)
     session = None
     if args.record:
         session = SessionWriter(args.record, meta={"checkpoint": st.checkpoint_id, "device": str(st.device),
@@ -47,6 +48,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     finally:
         if session is not None:
             session.close()
+    return 0
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    from morphostyle.runtime.auth import make_keys
+
+    paths = make_keys(args.folder, tuple(args.client or ["client"]))
+    print(json.dumps({k: str(v) for k, v in paths.items()}))
     return 0
 
 
@@ -131,7 +140,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--heartbeat", type=float, default=5.0, help="heartbeat interval declared in welcome (s)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--record", default=None, help="also write every message to this session file")
+    p.add_argument("--curve-secret", default=None, help="CURVE: the server's .key_secret (morphostyle keys)")
+    p.add_argument("--curve-allow", default=None, help="CURVE: folder of allowed client public keys")
+    p.add_argument("--insecure", action="store_true", help="allow a non-loopback bind without CURVE (warns)")
+    p.add_argument("--pub-hwm-frames", type=int, default=4096, help="output frames queued per PUB subscriber")
     p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("keys", help="make CURVE keys: server and client key pairs, and an allow-list folder")
+    p.add_argument("folder")
+    p.add_argument("--client", action="append", default=None, help="client name (repeat; default: client)")
+    p.set_defaults(func=cmd_keys)
 
     p = sub.add_parser("stream", help="play a BVH into a worker and write the stylised output")
     p.add_argument("input", help="BVH file or archive.zip::member.bvh")

@@ -37,6 +37,7 @@ from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.protocol.limits import check_values
 from morphostyle.protocol.session import SessionWriter
 from morphostyle.protocol.version import PROTOCOL_VERSION, negotiate, parse_version
+from morphostyle.runtime.auth import ServerAuth, SubscriptionGate, check_bind, new_topic
 from morphostyle.runtime.banks import BodyBank, StyleBank
 from morphostyle.runtime.config import WorkerConfig
 from morphostyle.runtime.fairness import (
@@ -96,6 +97,7 @@ class Stream:
     counters: StreamCounters
     pub: Sequencer
     closing: str | None = None  # the close reason once close(flush) was asked; closed after the last job
+    topic: bytes | None = None  # CURVE workers: the secret PUB topic frame (runtime/auth.py)
     close_reply: str | None = None  # the msg_id of the client's close, answered by closed's reply_to
 
 
@@ -129,6 +131,8 @@ class Worker:
         self._router: zmq.Socket | None = None
         self._pubsock: zmq.Socket | None = None
         self.watch: PeerWatch | None = None  # transport events of the ROUTER (runtime/liveness.py)
+        self.auth: ServerAuth | None = None  # CURVE and the ZAP allow-list (runtime/auth.py)
+        self.gate: SubscriptionGate | None = None  # CURVE: which PUB subscriptions are honoured
         self.batches = 0
         self.windows_run = 0
         # the handler of each message class a client sends: handler(conn, msg, now)
@@ -150,11 +154,17 @@ class Worker:
     def start(self) -> Worker:
         """Bind the sockets (``tcp://127.0.0.1:0`` binds a free port; see ``endpoint``)."""
         cfg = self.config
+        check_bind([cfg.bind] + ([cfg.pub] if cfg.pub is not None else []), cfg.curve_secret is not None,
+                   cfg.insecure)
+        if cfg.curve_secret is not None:
+            self.auth = ServerAuth(self.ctx, cfg.curve_secret, cfg.curve_allow)
         self._router = self._bind(zmq.ROUTER, cfg.bind)
         self.endpoint = self._router.getsockopt_string(zmq.LAST_ENDPOINT)
         self.watch = PeerWatch(self._router) if cfg.watch_disconnects else None
         if cfg.pub is not None:
-            self._pubsock = self._bind(zmq.PUB, cfg.pub)
+            self._pubsock = self._bind(zmq.PUB if self.auth is None else zmq.XPUB, cfg.pub)
+            if self.auth is not None:
+                self.gate = SubscriptionGate(self._pubsock)
             self.pub_endpoint = self._pubsock.getsockopt_string(zmq.LAST_ENDPOINT)
         self.log.info("worker_started", endpoint=self.endpoint, pub=self.pub_endpoint,
                       checkpoint=self.stylizer.checkpoint_id, device=str(self.stylizer.device))
@@ -163,6 +173,11 @@ class Worker:
     def _bind(self, kind: int, endpoint: str) -> zmq.Socket:
         sock = self.ctx.socket(kind)
         sock.setsockopt(zmq.LINGER, self.config.linger_ms)
+        if self.auth is not None:
+            self.auth.apply(sock)
+        if kind == zmq.XPUB:
+            sock.setsockopt(zmq.XPUB_MANUAL, 1)  # subscriptions are honoured by SubscriptionGate only
+            kind = zmq.PUB
         sock.setsockopt(zmq.SNDHWM, self.config.sndhwm if kind != zmq.PUB else pub_hwm(self.config.pub_hwm_frames))
         if kind == zmq.ROUTER:
             sock.setsockopt(zmq.RCVHWM, self.config.sndhwm)
@@ -203,11 +218,15 @@ class Worker:
             self.start()
         poller = zmq.Poller()
         poller.register(self._router, zmq.POLLIN)
+        if self.gate is not None:
+            poller.register(self._pubsock, zmq.POLLIN)
         try:
             while not self._stop.is_set():
                 wait_ms = 0 if self.pending else max(int(self.config.tick_s * 1000), 1)
                 if poller.poll(wait_ms):
                     self._drain()
+                    if self.gate is not None:
+                        self.gate.drain()
                 self._run_batches()
                 self._check_idle()
                 self._check_liveness()
@@ -235,6 +254,8 @@ class Worker:
             if sock is not None:
                 sock.close(linger=self.config.linger_ms)
         self._router = self._pubsock = None
+        if self.auth is not None:
+            self.auth.stop()
 
     # ------------------------------------------------------------------------------ sending
 
@@ -253,6 +274,8 @@ class Worker:
             return
         msg = stream.pub.stamp(msg, ts)  # a new message: the stream's seq, the given send time (or now)
         frames = encode_pub(msg)
+        if stream.topic is not None:
+            frames[0] = stream.topic  # CURVE: only subscribers given the secret topic get it
         if self.session is not None:
             self.session.write("pub", frames[1:], t=self.clock())
         self._pubsock.send_multipart(frames, copy=False)
@@ -384,13 +407,16 @@ class Worker:
                               past_context=cfg.past_context, max_queue_frames=cfg.max_queue_frames,
                               finish=FinishConfig(root=cfg.root, foot_lock=cfg.foot_lock))
         s = Stream(msg.stream, conn, pipe, StreamCounters(msg.stream, msg.mode, cfg.latency_samples),
-                   Sequencer(self.clock))
+                   Sequencer(self.clock), topic=new_topic() if self.gate is not None else None)
         self.streams[msg.stream] = s
+        if s.topic is not None:
+            self.gate.topics.add(s.topic)
         conn.streams.add(msg.stream)
         self._both(s, m.StreamOpened(stream=msg.stream, style_id=style.style_id, body_id=body_id, mode=msg.mode,
                                      chunk_frames=CHUNK, fps=20.0, latency_frames=pipe.latency_frames,
                                      hop=msg.hop, lookahead=msg.lookahead, reply_to=msg.msg_id,
-                                     rest_offsets=body_rest(body), parents=m.C.PARENTS))
+                                     rest_offsets=body_rest(body), parents=m.C.PARENTS,
+                                     pub_topic=None if s.topic is None else s.topic[:-1].decode()))
         self.log.info("stream_opened", stream=msg.stream, mode=msg.mode, style=style.style_id, body=body_id,
                       source=msg.source.kind, fps=msg.fps)
 
@@ -564,6 +590,8 @@ class Worker:
         else:  # the peer is gone: only the PUB copy goes out
             self._publish(s, closed)
         self.streams.pop(s.sid, None)
+        if s.topic is not None and self.gate is not None:
+            self.gate.topics.discard(s.topic)  # later subscriptions to it are refused
         s.conn.streams.discard(s.sid)
         self.log.info("stream_closed", stream=s.sid, reason=reason, frames_in=s.counters.frames_in,
                       frames_out=s.counters.frames_out, errors=s.counters.errors, dropped=s.counters.dropped,
