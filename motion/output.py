@@ -99,3 +99,13 @@ def write_motion(path: str | os.PathLike, skeleton: Skeleton, rotations: np.ndar
     except OSError as err:
         raise DataError(f"cannot write {path}: {err.strerror or err}") from err
     return path, len(rot), fps_out
+
+
+def add_output_options(p, fps_default: str = "the source's") -> None:
+    """--fps, --rest and --names for every command that writes motion (motion/output.py)."""
+    p.add_argument("--fps", type=float, default=None,
+                   help=f"output frame rate (default: {fps_default}; frames are slerped from 20 fps)")
+    p.add_argument("--rest", choices=["tpose", "canonical"], default="tpose",
+                   help="BVH rest pose: 'tpose' (arms out along +-X, head up; default) or 'canonical' (HumanML3D's)")
+    p.add_argument("--names", choices=["mixamo", "unity", "smpl"], default="mixamo",
+                   help="BVH joint names (default mixamo: Blender and engines map them to a humanoid)")

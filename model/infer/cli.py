@@ -77,6 +77,8 @@ def stylize_command(args) -> int:
 
 
 def register(sub) -> None:
+    from morphostyle.motion.output import add_output_options
+
     p = sub.add_parser("stylize", help="restyle a BVH clip and refit it to a body",
                        description="Stylise content motion with a style preset or reference onto a target body.")
     p.add_argument("content", help="content motion (.bvh, or archive.zip::member.bvh)")
@@ -88,7 +90,7 @@ def register(sub) -> None:
     p.add_argument("--weights", default=None, help="checkpoint folder (default: the shipped model/weights)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("-o", "--output", required=True, help="output .bvh or .npz (schema: motion/output.py)")
-    add_output_options(p)
+    add_output_options(p)  # --fps, --rest, --names
     p.add_argument("--root", choices=["source", "model"], default="source",
                    help="where the output root goes: 'source' follows the input's root path (default), "
                         "'model' integrates the model's root velocities")
@@ -97,12 +99,3 @@ def register(sub) -> None:
     p.add_argument("--no-foot-lock", action="store_true", help="no foot locking (feet may slide and float)")
     p.set_defaults(func=stylize_command)
 
-
-def add_output_options(p) -> None:
-    """--fps, --rest and --names for every command that writes motion (motion/output.py)."""
-    p.add_argument("--fps", type=float, default=None,
-                   help="output frame rate (default: the source's; the model works at 20 fps, frames are slerped)")
-    p.add_argument("--rest", choices=["tpose", "canonical"], default="tpose",
-                   help="BVH rest pose: 'tpose' (arms out along +-X, head up; default) or 'canonical' (HumanML3D's)")
-    p.add_argument("--names", choices=["mixamo", "unity", "smpl"], default="mixamo",
-                   help="BVH joint names (default mixamo: Blender and engines map them to a humanoid)")

@@ -5,8 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-DEFAULT_ROOT = "../shared/data"
-DEFAULT_CACHE = ".cache/clips"
+from morphostyle.motion.output import add_output_options, check_output, write_motion
+from morphostyle.paths import cache_dir, data_root
+
+DEFAULT_ROOT = str(data_root())  # $MORPHOSTYLE_DATA, else ../shared/data beside the checkout
+DEFAULT_CACHE = str(cache_dir("clips"))  # $MORPHOSTYLE_CACHE/clips, else <checkout>/.cache/clips
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,6 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     conv.add_argument("--rig", default=None, help="bandai | cc_base | cmu | mixamo | path to a .toml/.json map")
     conv.add_argument("--source-fps", type=float, default=None, help="override the file's frame rate")
     conv.add_argument("--units", default="auto", help="auto | m | cm | mm | in (default: detected)")
+    add_output_options(conv, fps_default="20, the canonical rate")
     conv.set_defaults(func=_convert)
     labels = dsub.add_parser("labels", help="print the merged label table (Markdown)")
     labels.set_defaults(func=_labels)
@@ -67,32 +71,20 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _convert(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from morphostyle.errors import ConfigError
-    from morphostyle.motion.bvh import BVH, write_bvh
     from morphostyle.motion.convert import load_canonical, motion_stats
     from morphostyle.motion.features import extract_features
 
-    out = Path(args.out)
-    if out.suffix.lower() not in (".npz", ".bvh"):
-        raise ConfigError(f"output {out} must end in .npz or .bvh")
-    if not out.parent.exists():
-        raise ConfigError(f"output folder {out.parent} does not exist", "create it first")
+    out = check_output(args.out)
     if args.source_fps is not None and not 0 < args.source_fps <= 1000:
         raise ConfigError(f"--source-fps must be in (0, 1000], got {args.source_fps}")
-    motion = load_canonical(args.source, rig=args.rig, source_fps=args.source_fps, units=args.units,
-                            rotations=out.suffix.lower() == ".bvh")
-    if out.suffix.lower() == ".npz":
-        feats = extract_features(motion.positions, uniform=False, place=False)
-        np.savez(out, joints=motion.positions.astype(np.float32), features=feats.astype(np.float32),
-                 fps=np.float32(motion.fps))
-    else:
-        bvh = BVH.from_skeleton(motion.rest, motion.rotations, motion.positions[:, 0], fps=motion.fps)
-        write_bvh(out, bvh)
+    motion = load_canonical(args.source, rig=args.rig, source_fps=args.source_fps, units=args.units, rotations=True)
+    feats = extract_features(motion.positions, uniform=False, place=False)
+    path, frames, fps = write_motion(out, motion.rest, motion.rotations, motion.positions[:, 0], motion.fps,
+                                     args.fps, args.rest, args.names, extra={"features": feats})
     stats = motion_stats(motion.positions, motion.fps)
     print(f"{motion.source}: rig {motion.rig}, {motion.source_frames} frames at {motion.source_fps:g} fps "
-          f"({motion.units}) -> {motion.num_frames} frames at {motion.fps:g} fps -> {out}")
+          f"({motion.units}) -> {frames} frames at {fps:g} fps -> {path}")
     print("  " + ", ".join(f"{k} {v:.3g}" for k, v in stats.items()))
     return 0
 

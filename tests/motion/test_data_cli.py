@@ -14,7 +14,7 @@ def test_convert_to_bvh_and_back_to_npz(shared_data, tmp_path, capsys):
     assert main(["data", "convert", src, "-o", str(tmp_path / "w.bvh")]) == 0
     assert main(["data", "convert", str(tmp_path / "w.bvh"), "-o", str(tmp_path / "w.npz")]) == 0
     out = capsys.readouterr().out
-    assert "rig bandai" in out and "rig canonical" in out
+    assert "rig bandai" in out and "rig mixamo" in out  # written with Mixamo names by default, read back by them
     direct = load_canonical(src).positions
     with np.load(tmp_path / "w.npz", allow_pickle=False) as data:
         joints, feats = data["joints"], data["features"]
@@ -26,7 +26,7 @@ def test_convert_to_bvh_and_back_to_npz(shared_data, tmp_path, capsys):
     "argv, message",
     [
         (["data", "convert", "/nonexistent.bvh", "-o", "x.npz"], "not found"),
-        (["data", "convert", "a.bvh", "-o", "x.txt"], "must end in .npz or .bvh"),
+        (["data", "convert", "a.bvh", "-o", "x.txt"], "must end in .bvh or .npz"),
         (["data", "convert", "a.bvh", "-o", "/nonexistent/dir/x.npz"], "does not exist"),
         (["data", "info", "/nonexistent"], "not a clip cache"),
         (["data", "build", "--root", "/nonexistent", "--out", "/tmp/x"], "does not exist"),
