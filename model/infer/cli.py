@@ -94,8 +94,9 @@ def register(sub) -> None:
     p.add_argument("--root", choices=["source", "model"], default="source",
                    help="where the output root goes: 'source' follows the input's root path (default), "
                         "'model' integrates the model's root velocities")
-    p.add_argument("--contacts", choices=["output", "input"], default="output",
-                   help="foot contacts the foot locking reads: the stylised motion's (default) or the input's")
+    p.add_argument("--contacts", choices=["input", "output"], default="input",
+                   help="foot contacts the foot locking reads: the input's (default; measured to slide less) or "
+                        "the stylised motion's")
     p.add_argument("--no-foot-lock", action="store_true", help="no foot locking (feet may slide and float)")
     p.set_defaults(func=stylize_command)
 

@@ -231,7 +231,8 @@ class FinishConfig:
     """How frames are finished beyond exact bones and IK (the same for offline and streaming)."""
 
     foot_lock: bool = True  # contact-aware foot locking and the floor (motion/footlock.py)
-    contacts: str = "output"  # "output": the decoded rows' contact channels; "input": the content's rows'
+    contacts: str = "input"  # "input": the content rows' contact channels (measured better: docs/feet.md);
+    # "output": the decoded rows' own
     root: str = "model"  # "model": the root the model's velocities integrate to; "source": follow the performer
     level_toes: bool = True  # the toes' End Sites point forward along the floor, not through it
     lock: FootLockConfig = field(default_factory=FootLockConfig)
@@ -340,13 +341,16 @@ class Finisher:
             self.floor = float(pos[..., 1].min())
         if cfg.root == "source" and reference is not None:
             pos = self.tracker.process(pos, reference[: len(pos)])  # (N, 22, 3), horizontal only
-        if cfg.foot_lock:
-            if self.locker is None:
-                self.locker = FootLocker(skeleton.bone_lengths, replace(cfg.lock, floor=self.floor))
-            pos = self.locker.process(pos, contacts, lengths)  # (N, 22, 3), leg bones exact
         if self.rest_dirs is None:
             self.rest_dirs = fit_branch_rest(pos, skeleton)
         rest = self.rest_dirs.with_bone_lengths(skeleton.bone_lengths)
+        if cfg.foot_lock:
+            if self.locker is None:
+                self.locker = FootLocker(skeleton.bone_lengths, replace(cfg.lock, floor=self.floor))
+            # lock the feet of the rigid body FK will draw (branch joints such as the hips made rigid), so
+            # that FK after the final IK puts the locked feet exactly where they were locked
+            pos = pose(solve_rotations(pos, rest), pos[:, 0], self.rest_dirs, lengths)  # (N, 22, 3)
+            pos = self.locker.process(pos, contacts, lengths)  # (N, 22, 3), leg bones exact
         rot = solve_rotations(pos, rest)  # (N, 22, 4)
         root = pos[:, 0].copy()  # (N, 3)
         root[:, 1] -= self.floor
