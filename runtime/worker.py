@@ -51,6 +51,7 @@ from morphostyle.runtime.fairness import (
 )
 from morphostyle.runtime.liveness import PeerWatch, reachable
 from morphostyle.runtime.log import JsonLog
+from morphostyle.runtime.offload import Offload, slow
 from morphostyle.runtime.pipeline import CHUNK, Block, Job, Params, StreamPipeline
 from morphostyle.runtime.restinfo import body_rest, frames_rest
 from morphostyle.runtime.rigcheck import check_window
@@ -123,6 +124,7 @@ class Worker:
         self.budgets = Budgets(config.max_pending_windows, config.max_pending_windows_per_conn,
                                config.max_queue_bytes_per_conn, config.reserve_streams, config.reserved_share)
         self.batch_timer = BatchTimer()
+        self.offload = Offload(config.offload_threads)  # text / reference / body work off the event loop
         self.started = clock()
         self.endpoint = ""
         self.pub_endpoint: str | None = None
@@ -230,6 +232,7 @@ class Worker:
                 self._run_batches()
                 self._check_idle()
                 self._check_liveness()
+                self._finish_offloaded()
         finally:
             self._shutdown()
 
@@ -250,6 +253,7 @@ class Worker:
                       windows=self.windows_run)
         if self.watch is not None:
             self.watch.close()
+        self.offload.close()
         for sock in (self._router, self._pubsock):
             if sock is not None:
                 sock.close(linger=self.config.linger_ms)
@@ -331,6 +335,8 @@ class Worker:
             if conn.welcomed and isinstance(msg, m.Hello):
                 raise ProtocolError(E.HELLO_REPEATED, "this connection said hello already")
             check_values(msg)
+            if self._offloaded(conn, msg, now):
+                return  # served when the slow work is done (runtime/offload.py)
             self._dispatch(conn, msg, now)
         except ProtocolError as exc:
             exc.seq, exc.stream, exc.msg_id = msg.seq, msg.stream, msg.msg_id
@@ -340,6 +346,57 @@ class Worker:
             self._error(conn, ProtocolError(E.INTERNAL, f"{msg.TYPE}: the worker failed serving it (its log has "
                                                         "the details)", msg.seq, stream=msg.stream,
                                             msg_id=msg.msg_id))
+
+    def _offloaded(self, conn: Connection, msg: m.Message, now: float) -> bool:
+        """Hold ``msg`` behind its stream's slow request, or start the slow work ``msg`` needs; True if so."""
+        key = (conn.ident, msg.stream)
+        if msg.stream is not None and self.offload.busy(key):
+            self.offload.hold(key, (conn, msg, now))
+            return True
+        if slow(msg) and id(msg) not in self.offload.results:
+            self.offload.submit(key, msg, (conn, msg, now), lambda: self._precompute(msg))
+            return True
+        return False
+
+    def _precompute(self, msg: Any) -> dict[str, Any]:
+        """The slow part of an open_stream / set_style / set_body, in the offload thread."""
+        out: dict[str, Any] = {}
+        if isinstance(msg, (m.OpenStream, m.SetStyle)):
+            out["style"] = self.styles.resolve(msg.style, msg.caption)
+        if isinstance(msg, (m.OpenStream, m.SetBody)):
+            out["body"] = self.bodies.resolve(msg.target)
+        return out
+
+    def _style(self, msg: Any) -> Any:
+        pre = self.offload.take(msg, "style")
+        return pre if pre is not None else self.styles.resolve(msg.style, msg.caption)
+
+    def _body(self, msg: Any) -> Any:
+        pre = self.offload.take(msg, "body")
+        return pre if pre is not None else self.bodies.resolve(msg.target)
+
+    def _finish_offloaded(self) -> None:
+        """Serve the messages whose slow work is done, then those held behind them, in order."""
+        for item, held in self.offload.done():
+            queue = [item, *held]
+            for i, (conn, msg, now) in enumerate(queue):
+                key = (conn.ident, msg.stream)
+                if i and self.offload.busy(key):  # a held message started slow work again: keep the rest
+                    for rest in queue[i:]:
+                        self.offload.hold(key, rest)
+                    break
+                if i and self._offloaded(conn, msg, now):
+                    continue
+                try:
+                    self._dispatch(conn, msg, now)
+                except ProtocolError as exc:
+                    exc.seq, exc.stream, exc.msg_id = msg.seq, msg.stream, msg.msg_id
+                    self._error(conn, exc)
+                except Exception as exc:  # a bug: answer it, keep serving
+                    self.log.error("internal", type=msg.TYPE, error=repr(exc)[:300])
+                    self._error(conn, ProtocolError(E.INTERNAL, f"{msg.TYPE}: the worker failed serving it",
+                                                    msg.seq, stream=msg.stream, msg_id=msg.msg_id))
+            self.offload.results.pop(id(item[1]), None)
 
     def _own(self, conn: Connection, msg: m.Message) -> Stream:
         s = self.streams.get(msg.stream)
@@ -399,8 +456,8 @@ class Worker:
         if why is not None:
             raise ProtocolError(E.TOO_MANY_STREAMS, why)
         converter = SourceConverter(msg.source)
-        style = self.styles.resolve(msg.style, msg.caption)
-        body_id, body = self.bodies.resolve(msg.target)
+        style = self._style(msg)
+        body_id, body = self._body(msg)
         cfg = self.config
         pipe = StreamPipeline(msg.stream, converter, msg.fps, Params(style, body_id, body, float(msg.alpha)),
                               mode=msg.mode, hop=msg.hop, lookahead=msg.lookahead, overlap=cfg.overlap,
@@ -435,11 +492,11 @@ class Worker:
         extra: dict[str, str] = {}
         rest = None
         if isinstance(msg, m.SetStyle):
-            ref = self.styles.resolve(msg.style, msg.caption)
+            ref = self._style(msg)
             eff = s.pipe.change(style=ref, crossfade=crossfade)
             extra["style_id"] = ref.style_id
         elif isinstance(msg, m.SetBody):
-            body = self.bodies.resolve(msg.target)
+            body = self._body(msg)
             eff = s.pipe.change(body=body, crossfade=crossfade)
             extra["body_id"] = body[0]
             rest = body_rest(body[1])
