@@ -1,4 +1,4 @@
-"""Checkpoints: safetensors weights with their configuration and provenance (paper S1; issue 4 item 6).
+"""Checkpoints: safetensors weights with their configuration and provenance (paper S1).
 
 One file per trained component (``kind``: backbone, alignment, style, style_classifier_a,
 style_classifier_b, content_classifier). The tensors are the module's ``state_dict`` (contiguous CPU

@@ -1,4 +1,5 @@
-"""morphostyle.viewer: the moderngl skeleton viewer (DESIGN.md sections 5 and 6; imports only motion and protocol).
+"""morphostyle.viewer: the moderngl skeleton viewer (imports only motion and protocol;
+docs/architecture.md).
 
 ``scene`` (Actor, Overlay, ViewFrame: what is drawn), ``camera`` (orbit camera and its matrices),
 ``renderer`` (one renderer for a glfw window and a headless EGL framebuffer), ``font`` (the overlay's

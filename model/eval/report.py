@@ -50,7 +50,7 @@ def _clean(obj):
 
 
 def bars(results: dict) -> list[tuple[str, bool | None, str]]:
-    """Issue 5's bars checked on the numbers: (bar, passed, the numbers)."""
+    """The evaluation's bars checked on the numbers: (bar, passed, the numbers)."""
     t = results["methods"]
     ms, plain, copy = t[results["main"]], t["plain reconstruction (alpha=0)"], t["style copy"]
     sh = results["shape_response"]
