@@ -136,6 +136,8 @@ def test_kill9_client_frees_its_streams_at_once():
                 if isinstance(msg, m.Closed):
                     reasons[msg.stream] = msg.reason
         assert reasons == {"k0": "disconnect", "k1": "disconnect", "k2": "disconnect"}
+        while w.streams and time.monotonic() < killed + 2.0:  # the PUB copy goes out just before the pop
+            time.sleep(0.01)
         assert time.monotonic() - killed < 2.0 and not w.streams  # not 3 x heartbeat_s = 180 s
         again = Client(w.endpoint)
         again.open_stream("k0", fps=20.0)  # the id is free at once
