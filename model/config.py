@@ -18,13 +18,11 @@ import typing
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
+from morphostyle.canonical import ALPHA_DEFAULT, BETA_DIM, CHUNK, FEATURE_DIM, NUM_JOINTS
 from morphostyle.errors import ConfigError
 from morphostyle.motion.data.labels import CONTENTS, STYLES
 
-FEATURE_DIM = 263  # HumanML3D features per frame
-NUM_JOINTS = 22  # SMPL joint order
 INJECTIONS = ("mpsm", "concat", "adain")  # how the style code enters the content codes (injection.py)
-BETA_DIM = 6  # len(motion.body.BETA_NAMES): gender, age, muscle, weight, height, proportions
 
 
 @dataclass(frozen=True)
@@ -91,7 +89,7 @@ class MPSMConfig:
     alpha_train: float = 1.0  # stylization strength used in training
     injection: str = "mpsm"  # "mpsm" | "concat" (w/o MPSM) | "adain": ablations of the paper (injection.py)
     use_gate: bool = True  # False: g = 1 everywhere (the "w/o temporal gate" ablation)
-    alpha_default: float = 0.5  # stylization strength at inference when none is given
+    alpha_default: float = ALPHA_DEFAULT  # stylization strength at inference when none is given (the Stylizer reads it)
     decoder_film: bool = False  # (ours) the style code also FiLM-modulates every decoder residual block (film.py)
     film_hidden: int = 128  # hidden width of the FiLM head (ours)
 
@@ -168,7 +166,7 @@ class ModelConfig:
     seed: int = 0  # style-branch initialisation seed
     num_styles: int = len(STYLES)  # merged style labels (motion.labels.STYLES)
     num_contents: int = len(CONTENTS)  # merged content labels (motion.labels.CONTENTS)
-    window: int = 196  # frames per training/evaluation window (T), divisible by 2**down_t
+    window: int = CHUNK  # frames per training/evaluation window (T), divisible by 2**down_t
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     style_encoder: StyleEncoderConfig = field(default_factory=StyleEncoderConfig)
     routing: RoutingConfig = field(default_factory=RoutingConfig)

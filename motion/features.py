@@ -63,6 +63,7 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from morphostyle.canonical import FEATURE_DIM
 from morphostyle.motion.rotations import qbetween, qfix, qinv, qmul, qrot, quat_to_cont6d
 from morphostyle.motion.skeleton import (
     BONE_LENGTHS,
@@ -75,8 +76,6 @@ from morphostyle.motion.skeleton import (
     RAW_OFFSETS,
 )
 
-FEATURE_DIM = 263
-FPS = 20.0
 FEET_THRESHOLD = 0.002  # squared metres per frame, HumanML3D's feet_thre
 SMOOTH_SIGMA = 20.0  # frames, Gaussian smoothing of the forward direction
 

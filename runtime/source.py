@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from morphostyle.canonical import FPS
 from morphostyle.errors import ConfigError
 from morphostyle.motion.kinematics import forward_kinematics
 from morphostyle.motion.rigs import BUILTIN_RIGS, ResolvedMap, builtin_rig, detect_rig, rig_from_dict
@@ -27,7 +28,7 @@ from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.protocol.messages import Source, Window
 
 E = ErrorCode
-CANONICAL_FPS = 20.0
+CANONICAL_FPS = FPS
 
 
 def rig_joint_names(name: str) -> tuple[str, ...]:

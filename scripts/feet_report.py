@@ -166,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
                 off = st.stylize(pos, style, body, None)
                 rows.append({"mode": "offline", "kind": kind, "clip": clip["clip_id"], "style": style, "body": body,
                              **measure(pos, off.joints, off.rotations, off.rest.offsets, bones, contact)})
-                s = stream_clip(st, pos, style, body, st.config.default_alpha)
+                s = stream_clip(st, pos, style, body, st.default_alpha)
                 fk_rest = off.rest  # the same body; stream rotations are on its own fitted rest
                 rows.append({"mode": "stream", "kind": kind, "clip": clip["clip_id"], "style": style, "body": body,
                              **measure(pos, s["positions"], s["rotations"], fk_rest.offsets, bones, contact)})
@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         pos = cache.load(clip["clip_id"])["joints"].astype(np.float64)
         for mode in ("offline", "stream"):
             out = (st.stylize(pos, presets[0], "neutral", None).joints if mode == "offline"
-                   else stream_clip(st, pos, presets[0], "neutral", st.config.default_alpha)["positions"])
+                   else stream_clip(st, pos, presets[0], "neutral", st.default_alpha)["positions"])
             stills.append({"mode": mode, "clip": clip["clip_id"], "accel_in": accel(pos), "accel_out": accel(out)})
     rest = rest_pose_check(st, cache.load(gait[0]["clip_id"])["joints"].astype(np.float64))
     summary = {}
@@ -200,9 +200,9 @@ def main(argv: list[str] | None = None) -> int:
                 "bone_err_max_m": float(max(x["bone_err"] for x in r))}
         s = [x for x in stills if x["mode"] == mode]
         if s:
-            summary[f"{mode}/still"] = {"takes": len(s),
-                                        "accel_ratio_median": float(np.median([x["accel_out"] / x["accel_in"] for x in s])),
-                                        "accel_ratio_max": float(max(x["accel_out"] / x["accel_in"] for x in s))}
+            ratios = [x["accel_out"] / x["accel_in"] for x in s]
+            summary[f"{mode}/still"] = {"takes": len(s), "accel_ratio_median": float(np.median(ratios)),
+                                        "accel_ratio_max": float(max(ratios))}
     summary["rest_pose_degrees"] = rest
     Path(args.out).write_text(json.dumps({"summary": summary, "rows": rows, "stills": stills}, indent=1))
     for key, v in summary.items():

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from morphostyle.canonical import CHUNK
 from morphostyle.errors import DataError
 from morphostyle.motion.data.labels import CONTENTS, STYLES
 from morphostyle.paths import cache_dir, checkout
@@ -38,7 +39,7 @@ class EvalConfig:
     alphas: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0, 1.5)
     n_triplets: int = 0  # 0 = every triplet of the set
     n_swap: int = 60  # triplets of the beta-swap subset (run on SWAP_BODIES)
-    window: int = 196  # feature rows per input (one chunk)
+    window: int = CHUNK  # feature rows per input (one chunk)
     lco_folds: int = 3
     lco_steps: int = 1500  # steps of each leave-content-out classifier B
     judge_clip_limit: int = 0  # 0 = every labelled train clip trains the judges

@@ -30,10 +30,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from morphostyle.canonical import FPS
 from morphostyle.model.eval.evalset import EvalConfig, labelled
 from morphostyle.model.eval.runner import Evaluators
 from morphostyle.motion.data.labels import STYLES
-from morphostyle.motion.features import FPS, RIC, ROOT_Y, VEL
+from morphostyle.motion.features import RIC, ROOT_Y, VEL
 from morphostyle.motion.skeleton import NUM_JOINTS
 
 STREAM = 97  # step-seed stream of the judges (distinct from the aux stage's 1..4)

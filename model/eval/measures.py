@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from morphostyle.canonical import FPS
+
 FOOT_TOES = (10, 11)  # left_foot, right_foot (SMPL order): GMD / SMooDi's skating joints
-FPS = 20.0
 
 
 # ------------------------------------------------------------------------- distributions

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from morphostyle.canonical import ALPHA_MAX, CHUNK
 from morphostyle.errors import ConfigError, DataError
 from morphostyle.model.checkpoint import WEIGHTS_DIR
 from morphostyle.model.config import ModelConfig, get_config
@@ -49,10 +50,10 @@ from morphostyle.motion.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skelet
 class StylizerConfig:
     """Inference settings."""
 
-    chunk: int = 196  # feature rows per window (the paper's T); a multiple of the backbone's 4
+    chunk: int = CHUNK  # feature rows per window (the paper's T); a multiple of the backbone's 4
     overlap: int = 32  # rows shared by consecutive windows, cross-faded; a multiple of 4, < chunk
-    default_alpha: float = 0.5  # stylisation strength when none is given (paper: 0.5 at inference)
-    max_alpha: float = 2.0  # larger strengths are refused (the protocol's bound)
+    default_alpha: float | None = None  # strength when none is given; None: the checkpoint's mpsm.alpha_default
+    max_alpha: float = ALPHA_MAX  # larger strengths are refused (the protocol's bound)
     style_cache: int = 256  # style codes kept (LRU)
     body_cache: int = 64  # bodies kept (LRU)
     device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
@@ -325,7 +326,7 @@ class Stylizer:
         return [raw[i, : len(w)] for i, w in enumerate(windows)]
 
     def check_alpha(self, alpha: float | None) -> float:
-        a = self.config.default_alpha if alpha is None else float(alpha)
+        a = self.default_alpha if alpha is None else float(alpha)
         if not np.isfinite(a) or not 0.0 <= a <= self.config.max_alpha:
             raise ConfigError(f"alpha must be in [0, {self.config.max_alpha}], got {alpha}")
         return a
@@ -371,6 +372,12 @@ class Stylizer:
         rows, done = W.finish_clip(spans, self._run_spans(feats, spans, code, b, a), b.skeleton, self.config.finish,
                                    reference, feats[:, -4:])
         return Stylized(done.positions, done.rotations, done.rest, rows.astype(np.float32), b, a)
+
+    @property
+    def default_alpha(self) -> float:
+        """The strength used when none is given: the config's, else the style checkpoint's ``mpsm.alpha_default``."""
+        a = self.config.default_alpha
+        return float(self.model.cfg.mpsm.alpha_default if a is None else a)
 
     def cache_stats(self) -> dict[str, int]:
         return {"style_hits": self.styles.hits, "style_misses": self.styles.misses,

@@ -55,6 +55,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from morphostyle.canonical import FPS
 from morphostyle.errors import ConfigError
 from morphostyle.motion import features as F
 from morphostyle.motion.footlock import TOES, FootLockConfig, FootLocker, RootTrackConfig, RootTracker
@@ -304,7 +305,7 @@ class Finisher:
         self.last: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None  # last frame, row, yaw, lengths
         self.last_contacts: np.ndarray | None = None  # (4,) the contacts of the last row
         self.locker: FootLocker | None = None  # made once the floor is known
-        self.tracker = RootTracker(F.FPS, self.cfg.track)
+        self.tracker = RootTracker(FPS, self.cfg.track)
 
     def block(self, rows: np.ndarray, lengths: np.ndarray, skeleton: Skeleton, final: bool,
               reference: np.ndarray | None = None, contacts: np.ndarray | None = None) -> Finished:

@@ -28,10 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from morphostyle.canonical import BETA_DIM as CANONICAL_BETA_DIM
 from morphostyle.errors import ConfigError
 
 BETA_NAMES: tuple[str, ...] = ("gender", "age", "muscle", "weight", "height", "proportions")
 BETA_DIM = len(BETA_NAMES)
+assert BETA_DIM == CANONICAL_BETA_DIM, "morphostyle.canonical.BETA_DIM names these phenotype values"
 
 # Anny's "morphological age" mapping (anny/data/shape_calibration, identical for boys and girls):
 # the anny age parameter at these anchors corresponds to these ages in years (piecewise linear).
