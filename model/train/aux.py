@@ -29,10 +29,11 @@ from morphostyle.model.checkpoint import build_module
 from morphostyle.model.config import ModelConfig, get_config
 from morphostyle.model.train.common import (
     CAPTIONS_CACHE,
+    Dist,
     Run,
     TrainSettings,
+    init_distributed,
     open_data,
-    resolve_device,
     seed_step,
     split_clips,
     stage_optim,
@@ -60,6 +61,7 @@ def aux_batch(kind: str, data: WindowData, rng: np.random.Generator, batch: int)
 
 
 def aux_loss(kind: str, model: nn.Module, b, cap_emb: torch.Tensor, device: torch.device):
+    """(loss, logged terms) of one batch ``b`` for the model of ``kind``."""
     x = torch.from_numpy(b.target).to(device)
     if kind == "alignment":
         ci = torch.from_numpy(b.caption_index).to(device)
@@ -135,9 +137,11 @@ def evaluate_aux(kind: str, model: nn.Module, data: WindowData, cap_emb: torch.T
 
 
 def train_one(kind: str, s: TrainSettings, cfg, data: dict[str, WindowData], cap_emb: torch.Tensor,
-              fp: str, device: torch.device, resume: bool) -> dict[str, dict[str, float]] | None:
+              fp: str, device: torch.device, resume: bool,
+              dist: Dist | None = None) -> dict[str, dict[str, float]] | None:
     from dataclasses import replace
 
+    dist = dist or Dist()
     from tqdm import tqdm
 
     steps = s.steps or DEFAULT_STEPS.get(cfg.name, DEFAULT_STEPS["small"])[kind]
@@ -145,36 +149,38 @@ def train_one(kind: str, s: TrainSettings, cfg, data: dict[str, WindowData], cap
     if kind != "alignment" and not s.lr:
         ocfg = replace(ocfg, lr=ocfg.lr * 3)  # classifiers: 3e-4 (ours)
     sub = replace(s, out=str(s.run_dir / kind))
-    run = Run(sub, cfg, fp)
+    run = Run(sub, cfg, fp, dist)
     model = build_module(kind, cfg).to(device)
     opt = build_optimizer({"all": model.parameters()}, ocfg)
     start = 0
     state = run.load_state({kind: model}, {kind: opt}) if resume else None
     start = int(state["step"]) if state else 0
-    if state is None:
+    if state is None and run.main:
         run.log_path.unlink(missing_ok=True)
+    loss_fn = dist.wrap(model, lambda b: aux_loss(kind, model, b, cap_emb, device), device)
     run.log({"step": start, "event": "start", "kind": kind, "steps": steps, "lr": ocfg.lr})
     stream = KINDS.index(kind) + 1
     amp = device.type == "cuda" and ocfg.amp
-    bar = tqdm(total=steps, initial=start, desc=kind, unit="step", disable=not s.progress)
+    bar = tqdm(total=steps, initial=start, desc=kind, unit="step", disable=not (s.progress and dist.main))
     val: dict[str, float] = {}
     for step in range(start, steps):
         model.train()
-        seed_step(s.seed, step, stream)
-        b = aux_batch(kind, data["train"], step_rng(s.seed, step, stream), ocfg.batch_size)
+        seed_step(s.seed, step, stream, rank=dist.rank)
+        b = dist.rows(aux_batch(kind, data["train"], step_rng(s.seed, step, stream), ocfg.batch_size * dist.world))
         lr = set_lr(opt, step, ocfg, steps)
         opt.zero_grad(set_to_none=True)
         with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
-            loss, terms = aux_loss(kind, model, b, cap_emb, device)
+            loss, terms = loss_fn(b)
         loss.backward()
         gn = clip_gradients(model.parameters(), ocfg.grad_clip)
         opt.step()
         bar.update(1)
         done = step + 1
         if done % s.log_every == 0 or done == steps:
+            terms = dist.mean(terms)
             run.log({"step": done, **terms, "lr": lr, "grad_norm": gn})
             bar.set_postfix(loss=f"{terms['loss']:.3f}")
-        if done % s.val_every == 0 or done == steps:
+        if (done % s.val_every == 0 or done == steps) and dist.main:
             val = evaluate_aux(kind, model, data["val"], cap_emb, device, all_bodies=False)
             run.log({"step": done, "val": val})
         if done % s.save_every == 0 or done == steps or done == s.stop_after:
@@ -184,19 +190,21 @@ def train_one(kind: str, s: TrainSettings, cfg, data: dict[str, WindowData], cap
             run.log({"step": done, "event": "stopped"})
             return None
     bar.close()
-    test = evaluate_aux(kind, model, data["test"], cap_emb, device)
+    test = evaluate_aux(kind, model, data["test"], cap_emb, device) if dist.main else {}
     run.log({"step": steps, "test": test, "event": "done", "seconds": round(run.elapsed(), 1)})
     metrics = {"val": val, "test": test}
     run.save_final(kind, model, metrics, {"steps": steps, "lr": ocfg.lr, "batch": ocfg.batch_size})
-    (s.run_dir / f"{kind}.safetensors").write_bytes((run.dir / f"{kind}.safetensors").read_bytes())
+    if dist.main:
+        (s.run_dir / f"{kind}.safetensors").write_bytes((run.dir / f"{kind}.safetensors").read_bytes())
+    dist.barrier()
     return metrics
 
 
 def train_aux(s: TrainSettings, resume: bool = False, kinds: tuple[str, ...] = KINDS,
               model_config: ModelConfig | None = None) -> dict[str, dict]:
-    """Train the four auxiliary models (skipping, on resume, those already finished)."""
+    """Train the four auxiliary models (skipping, on resume, those already finished); metrics are rank 0's."""
     cfg = model_config or get_config(s.config)
-    device = resolve_device(s.device)
+    dist, device = init_distributed(s.device)
     cache, pool, fp = open_data(s)
     mean, std = cache.stats()
     data = {sp: WindowData(load_clips(cache, pool, split_clips(cache, sp, s.limit_clips), s.progress and sp == "train"),
@@ -207,7 +215,8 @@ def train_aux(s: TrainSettings, resume: bool = False, kinds: tuple[str, ...] = K
         pos = {t: i for i, t in enumerate(captions)}
         d.clip_captions = [[pos[d.captions[j]] for j in cc] for cc in d.clip_captions]
         d.captions = captions
-    cap_emb = torch.from_numpy(caption_embeddings(captions, CAPTIONS_CACHE)).to(device)
+    with dist.main_first():  # rank 0 fills the embedding cache, the others read it
+        cap_emb = torch.from_numpy(caption_embeddings(captions, CAPTIONS_CACHE)).to(device)
     out = {}
     for kind in kinds:
         if resume and (s.run_dir / f"{kind}.safetensors").is_file():
@@ -215,7 +224,7 @@ def train_aux(s: TrainSettings, resume: bool = False, kinds: tuple[str, ...] = K
 
             out[kind] = read_checkpoint(s.run_dir / f"{kind}.safetensors").metrics
             continue
-        metrics = train_one(kind, s, cfg, data, cap_emb, fp, device, resume)
+        metrics = train_one(kind, s, cfg, data, cap_emb, fp, device, resume, dist)
         if metrics is None:  # stopped early (stop_after)
             out[kind] = {"stopped": True}
             break

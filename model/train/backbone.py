@@ -30,8 +30,8 @@ from morphostyle.model.seeding import seeded
 from morphostyle.model.train.common import (
     Run,
     TrainSettings,
+    init_distributed,
     open_data,
-    resolve_device,
     seed_step,
     split_clips,
     stage_optim,
@@ -49,22 +49,27 @@ class BackboneLoss:
     w_pos: float = 2.0  # global joints, metres (ours)
 
 
-def masked_mean(per_row: Tensor, valid: Tensor) -> Tensor:
-    """(B, T) values, (B, T) bool -> scalar mean over valid rows."""
+def masked_mean(per_row: Tensor, valid: Tensor, rows: float | None = None) -> Tensor:
+    """(B, T) values, (B, T) bool -> scalar mean over valid rows (sum / ``rows`` when given)."""
     m = valid.to(per_row.dtype)
-    return (per_row * m).sum() / m.sum().clamp_min(1.0)
+    return (per_row * m).sum() / (m.sum().clamp_min(1.0) if rows is None else rows)
 
 
 def backbone_loss(model: Backbone, x: Tensor, target: Tensor, beta: Tensor, valid: Tensor,
-                  w: BackboneLoss = BackboneLoss()) -> tuple[Tensor, dict[str, float], Tensor]:
-    """x, target (B, T, 263) normalised, beta (B, 6), valid (B, T) -> loss, terms, code indices (B, T/4)."""
-    x_hat, idx = model(x, beta)
+                  w: BackboneLoss = BackboneLoss(), forward=None,
+                  rows: float | None = None) -> tuple[Tensor, dict[str, float], Tensor]:
+    """x, target (B, T, 263) normalised, beta (B, 6), valid (B, T) -> loss, terms, code indices (B, T/4).
+
+    ``forward`` (default ``model``) runs the model: the DDP-wrapped one in distributed training.
+    ``rows`` (default: valid's count) divides the sums: in distributed training the global batch's
+    valid rows / world size, so that the mean over ranks is the global batch's masked mean."""
+    x_hat, idx = (forward or model)(x, beta)
     x_hat = x_hat.float()
-    rec = masked_mean((x_hat - target).abs().mean(-1), valid)
-    ric = masked_mean((x_hat[..., RIC] - target[..., RIC]).abs().mean(-1), valid)
+    rec = masked_mean((x_hat - target).abs().mean(-1), valid, rows)
+    ric = masked_mean((x_hat[..., RIC] - target[..., RIC]).abs().mean(-1), valid, rows)
     j_hat = recover_from_ric(model.denormalize(x_hat))  # (B, T, 22, 3)
     j_tgt = recover_from_ric(model.denormalize(target))
-    pos = masked_mean((j_hat - j_tgt).abs().mean(dim=(-1, -2)), valid)
+    pos = masked_mean((j_hat - j_tgt).abs().mean(dim=(-1, -2)), valid, rows)
     loss = rec + w.w_ric * ric + w.w_pos * pos
     return loss, {"rec": float(rec.detach()), "ric": float(ric.detach()), "pos": float(pos.detach())}, idx
 
@@ -121,11 +126,12 @@ def build_backbone(cfg) -> Backbone:
 
 
 def train_backbone(s: TrainSettings, resume: bool = False, model_config: ModelConfig | None = None) -> dict[str, float]:
-    """Train (or resume) the backbone; writes ``<run>/backbone.safetensors``; returns the test metrics."""
+    """Train (or resume) the backbone; writes ``<run>/backbone.safetensors``; returns the test metrics
+    (rank 0's; under torchrun ``s.batch`` is the per-process batch, see ``common``)."""
     from tqdm import tqdm
 
     cfg = model_config or get_config(s.config)
-    device = resolve_device(s.device)
+    dist, device = init_distributed(s.device)
     cache, pool, fp = open_data(s)
     steps = s.steps or DEFAULT_STEPS.get(cfg.name, 3000)
     ocfg = stage_optim(cfg.backbone_optim, s, steps)
@@ -136,27 +142,31 @@ def train_backbone(s: TrainSettings, resume: bool = False, model_config: ModelCo
     model.set_normalization(torch.from_numpy(train.mean), torch.from_numpy(train.std))
     model.to(device)
     opt = build_optimizer({"all": model.parameters()}, ocfg)
-    run = Run(s, cfg, fp)
+    run = Run(s, cfg, fp, dist)
     start = 0
     state = run.load_state({"backbone": model}, {"backbone": opt}) if resume else None
     start = int(state["step"]) if state else 0
-    if state is None:
+    if state is None and run.main:
         run.log_path.unlink(missing_ok=True)
+    forward = dist.wrap(model, model.forward, device)  # the model itself alone, DDP-wrapped under torchrun
     run.log({"step": start, "event": "start", "steps": steps, "optim": {"lr": ocfg.lr, "batch": ocfg.batch_size,
-             "warmup": ocfg.warmup_steps}, "device": str(device), "train_clips": len(train.clips)})
+             "warmup": ocfg.warmup_steps}, "device": str(device), "train_clips": len(train.clips),
+             **({"world_size": dist.world} if dist.active else {})})
     amp = device.type == "cuda" and ocfg.amp
-    bar = tqdm(total=steps, initial=start, desc="backbone", unit="step", disable=not s.progress)
+    bar = tqdm(total=steps, initial=start, desc="backbone", unit="step", disable=not (s.progress and dist.main))
     metrics: dict[str, float] = {}
     for step in range(start, steps):
         model.train()
-        seed_step(s.seed, step)
-        b = train.sample(step_rng(s.seed, step), ocfg.batch_size, s.window)
+        seed_step(s.seed, step, rank=dist.rank)
+        gb = train.sample(step_rng(s.seed, step), ocfg.batch_size * dist.world, s.window)  # the global batch
+        rows = max(float(gb.valid.sum()), 1.0) / dist.world if dist.active else None
+        b = dist.rows(gb)
         x, tgt = torch.from_numpy(b.x).to(device), torch.from_numpy(b.target).to(device)
         beta, valid = torch.from_numpy(b.beta).to(device), torch.from_numpy(b.valid).to(device)
         lr = set_lr(opt, step, ocfg, steps)
         opt.zero_grad(set_to_none=True)
         with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
-            loss, terms, _ = backbone_loss(model, x, tgt, beta, valid)
+            loss, terms, _ = backbone_loss(model, x, tgt, beta, valid, forward=forward, rows=rows)
         loss.backward()
         gn = clip_gradients(model.parameters(), ocfg.grad_clip)
         opt.step()
@@ -164,8 +174,8 @@ def train_backbone(s: TrainSettings, resume: bool = False, model_config: ModelCo
         bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
         done = step + 1
         if done % s.log_every == 0 or done == steps:
-            run.log({"step": done, "loss": float(loss.detach()), **terms, "lr": lr, "grad_norm": gn})
-        if done % s.val_every == 0 or done == steps:
+            run.log(dist.mean({"step": done, "loss": float(loss.detach()), **terms, "lr": lr, "grad_norm": gn}))
+        if (done % s.val_every == 0 or done == steps) and dist.main:
             metrics = evaluate_backbone(model, val, device, all_bodies=False, max_windows=256)
             run.log({"step": done, "val": metrics})
         if done % s.save_every == 0 or done == steps or done == s.stop_after:
@@ -175,7 +185,7 @@ def train_backbone(s: TrainSettings, resume: bool = False, model_config: ModelCo
             run.log({"step": done, "event": "stopped"})
             return {"stopped_at": done}
     bar.close()
-    if not metrics:
+    if not metrics and dist.main:
         metrics = evaluate_backbone(model, val, device, all_bodies=False, max_windows=256)
     run.save_final("backbone", model, {"val": metrics}, {"steps": steps, "window": s.window,
                                                           "optim": {"lr": ocfg.lr, "batch": ocfg.batch_size}})

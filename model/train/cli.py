@@ -3,7 +3,9 @@
 ``morphostyle train pairs | backbone | aux | style --config small|paper [--out runs/<name>] [--steps N]
 [--resume] [--set section.key=value ...]`` parses the arguments into a ``common.TrainSettings``, applies
 the ``--set`` overrides to the named configuration (``override_config``) and calls the stage's
-``train_backbone`` / ``train_aux`` / ``train_style`` (run folders: ``model/train/common.py``). Heavy
+``train_backbone`` / ``train_aux`` / ``train_style`` (run folders: ``model/train/common.py``). Every stage
+also runs under ``torchrun --nproc_per_node N -m morphostyle.cli train <stage> ...`` (distributed data
+parallel; ``--batch`` is then per process; see ``common.py``). Heavy
 imports (torch, the stages) stay inside the handler so that ``morphostyle --help`` stays fast.
 """
 
@@ -48,7 +50,12 @@ def _run(args) -> int:
         from morphostyle.model.train.aux import train_aux as fn
     else:
         from morphostyle.model.train.style import train_style as fn
-    fn(s, resume=args.resume, model_config=cfg)
+    from morphostyle.model.train.common import close_distributed
+
+    try:
+        fn(s, resume=args.resume, model_config=cfg)  # under torchrun: one process of the run (common.Dist)
+    finally:
+        close_distributed()
     return 0
 
 
@@ -90,13 +97,16 @@ def register(sub) -> None:
     p.add_argument("--config", default="small", help="model configuration: small | paper")
     p.add_argument("--out", help="run folder (default runs/<stage>-<config>)")
     p.add_argument("--steps", type=int, help="optimisation steps (per model for aux)")
-    p.add_argument("--batch", type=int, help="batch size (default: the config's)")
+    p.add_argument("--batch", type=int, help="batch size per process (default: the config's)")
     p.add_argument("--window", type=int, help="training window rows (default 64)")
     p.add_argument("--lr", type=float, help="peak learning rate (default: the config's)")
     p.add_argument("--warmup", type=int, help="warm-up steps (default: min(config's, steps // 10))")
     p.add_argument("--seed", type=int)
     p.add_argument("--val-every", dest="val_every", type=int)
     p.add_argument("--save-every", dest="save_every", type=int)
+    p.add_argument("--log-every", dest="log_every", type=int, help="steps between log lines (default 10)")
+    p.add_argument("--stop-after", dest="stop_after", type=int,
+                   help="stop (after saving the resume state) once this many steps are done")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--cache", default=str(cache_dir("clips")), help="clip cache (morphostyle data build)")

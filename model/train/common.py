@@ -10,6 +10,17 @@ and the torch RNG (dropout, style dropout) is re-seeded from (seed, s) before ev
 resumed from step k continues bit-exactly as if it had never stopped, and two runs with the same seed
 give the same weights on CPU. CUDA is used when present (bfloat16 autocast there only); on CPU training
 uses ``--threads`` (default 2) threads.
+
+Distributed training (``Dist``, ``init_distributed``): launched by ``torchrun`` (RANK, WORLD_SIZE and
+LOCAL_RANK in the environment, world size > 1) a stage joins a process group (gloo on CPU, nccl on
+CUDA, one GPU per local rank). ``--batch`` is then the per-process batch: every rank draws the same
+global batch of ``batch x world`` rows from the step's generator and keeps rows ``rank::world``
+(``Dist.rows``), so the union over ranks is exactly the batch one process with ``batch x world`` draws;
+the trainable modules are DDP-wrapped (``Dist.wrap``), so the averaged gradient is that global batch's.
+The torch RNG (dropout, style dropout) of rank r > 0 is seeded with the rank in its key. Only rank 0
+logs (the mean over ranks of the logged scalars), shows progress, validates and writes checkpoints,
+between barriers; ``--resume`` makes every rank read rank 0's ``last/`` (the run folder must be visible
+to every rank: a shared filesystem across nodes). One process (or world size 1) is unchanged, bit for bit.
 """
 
 from __future__ import annotations
@@ -17,7 +28,9 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass, replace
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -80,13 +93,113 @@ def stage_optim(cfg: OptimConfig, s: TrainSettings, steps: int) -> OptimConfig:
     return replace(cfg, batch_size=s.batch or cfg.batch_size, lr=s.lr or cfg.lr, warmup_steps=warm)
 
 
-def seed_step(seed: int, step: int, stream: int = 0) -> torch.Generator:
-    """Seed the global torch RNG for one step and return a CPU generator of the same step."""
-    value = (seed * 1_000_003 + stream * 7_919 + step) % (2**63)
+def seed_step(seed: int, step: int, stream: int = 0, rank: int = 0) -> torch.Generator:
+    """Seed the global torch RNG for one step and return a CPU generator of the same step (and rank)."""
+    value = (seed * 1_000_003 + stream * 7_919 + step + rank * 104_729_000_003) % (2**63)
     torch.manual_seed(value)
     g = torch.Generator()
     g.manual_seed(value)
     return g
+
+
+# ------------------------------------------------------------------------------ distributed
+
+class StepModule(nn.Module):
+    """The trainable module with a loss function as its forward, so that DDP can wrap any step."""
+
+    def __init__(self, module: nn.Module, fn: Callable[..., Any]) -> None:
+        super().__init__()
+        self.module = module
+        self.fn = fn
+
+    def forward(self, *args: Any, **kwargs: Any) -> Any:
+        return self.fn(*args, **kwargs)
+
+
+@dataclass(frozen=True)
+class Dist:
+    """This process's place in a training run: rank, world size and local rank (one process: 0, 1, 0)."""
+
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def active(self) -> bool:
+        return self.world > 1
+
+    def barrier(self) -> None:
+        if self.active:
+            torch.distributed.barrier()
+
+    @contextmanager
+    def main_first(self) -> Iterator[None]:
+        """Rank 0 runs the block first (e.g. filling a cache), the other ranks after it."""
+        if not self.main:
+            self.barrier()
+        yield
+        if self.main:
+            self.barrier()
+
+    def rows(self, batch: Any) -> Any:
+        """This rank's rows ``rank::world`` of a global batch (a dataclass or dict of arrays); unchanged alone."""
+        if not self.active:
+            return batch
+        sl = slice(self.rank, None, self.world)
+        if isinstance(batch, dict):
+            return {k: v[sl] for k, v in batch.items()}
+        if is_dataclass(batch):
+            return replace(batch, **{f.name: getattr(batch, f.name)[sl] for f in fields(batch)})
+        raise TypeError(f"cannot split a {type(batch).__name__} batch")
+
+    def wrap(self, module: nn.Module, fn: Callable[..., Any], device: torch.device) -> Callable[..., Any]:
+        """``fn`` (a loss computed with ``module``'s parameters) behind DDP; ``fn`` itself alone."""
+        if not self.active:
+            return fn
+        from torch.nn.parallel import DistributedDataParallel
+
+        ids = [device.index] if device.type == "cuda" else None
+        return DistributedDataParallel(StepModule(module, fn), device_ids=ids, broadcast_buffers=False,
+                                       find_unused_parameters=True)
+
+    def mean(self, record: dict[str, Any]) -> dict[str, Any]:
+        """The record with its float values averaged over the ranks (a collective: every rank calls it)."""
+        if not self.active:
+            return record
+        keys = [k for k, v in record.items() if isinstance(v, float)]
+        t = torch.tensor([record[k] for k in keys], dtype=torch.float64)  # (K,)
+        if torch.distributed.get_backend() == "nccl":
+            t = t.cuda()
+        torch.distributed.all_reduce(t)
+        return {**record, **{k: float(v) / self.world for k, v in zip(keys, t.cpu().tolist(), strict=True)}}
+
+
+def init_distributed(device_name: str) -> tuple[Dist, torch.device]:
+    """(Dist, device) of this process; joins the process group when torchrun started several processes."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1 or "RANK" not in os.environ:
+        return Dist(), resolve_device(device_name)
+    rank, local = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", "0"))
+    device = resolve_device(device_name)
+    if device.type == "cuda":
+        if local >= torch.cuda.device_count():
+            raise ConfigError(f"local rank {local} but only {torch.cuda.device_count()} CUDA devices",
+                              "start at most one process per GPU (torchrun --nproc_per_node <= GPUs)")
+        device = torch.device("cuda", local)
+        torch.cuda.set_device(device)
+    if not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return Dist(rank, world, local), device
+
+
+def close_distributed() -> None:
+    """Leave the process group (after a stage, when one was joined)."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
 
 
 # ----------------------------------------------------------------------- optimiser state
@@ -124,8 +237,9 @@ def load_optimizer(path: Path, optimizer: torch.optim.Optimizer) -> None:
 class Run:
     """A run folder: JSON-lines log, resume state, final checkpoints."""
 
-    def __init__(self, settings: TrainSettings, cfg: ModelConfig, fingerprint: str) -> None:
+    def __init__(self, settings: TrainSettings, cfg: ModelConfig, fingerprint: str, dist: Dist = Dist()) -> None:
         self.settings = settings
+        self.dist = dist
         self.cfg = cfg
         self.fingerprint = fingerprint
         self.dir = settings.run_dir
@@ -134,7 +248,13 @@ class Run:
         self.t0 = time.perf_counter()
         self.elapsed_before = 0.0
 
+    @property
+    def main(self) -> bool:
+        return self.dist.main
+
     def log(self, record: dict[str, Any]) -> None:
+        if not self.main:
+            return
         record = {"time": round(self.elapsed(), 2), **record}
         with self.log_path.open("a") as f:
             f.write(json.dumps(record, sort_keys=True) + "\n")
@@ -144,7 +264,7 @@ class Run:
 
     def truncate_log(self, step: int) -> None:
         """Drop log lines written after the resume state's step (they will be written again)."""
-        if not self.log_path.exists():
+        if not self.main or not self.log_path.exists():
             return
         keep = [ln for ln in self.log_path.read_text().splitlines() if ln.strip()
                 and json.loads(ln).get("step", 0) <= step]
@@ -152,6 +272,14 @@ class Run:
 
     def save_state(self, step: int, modules: dict[str, nn.Module], optimizers: dict[str, torch.optim.Optimizer],
                    extra: dict[str, Any] | None = None) -> None:
+        """Rank 0 writes ``last/`` (between barriers when distributed)."""
+        self.dist.barrier()
+        if self.main:
+            self.write_state(step, modules, optimizers, extra)
+        self.dist.barrier()
+
+    def write_state(self, step: int, modules: dict[str, nn.Module], optimizers: dict[str, torch.optim.Optimizer],
+                    extra: dict[str, Any] | None = None) -> None:
         last = self.dir / "last"
         tmp = self.dir / "last.tmp"
         tmp.mkdir(parents=True, exist_ok=True)
@@ -191,9 +319,17 @@ class Run:
         return state
 
     def save_final(self, kind: str, module: nn.Module, metrics: dict[str, Any], extra: dict[str, Any]) -> Path:
-        return save_checkpoint(self.dir / f"{kind}.safetensors", module, self.cfg, kind, metrics=metrics,
-                               data_fingerprint=self.fingerprint,
-                               extra={**extra, "settings": asdict(self.settings), "seconds": round(self.elapsed(), 1)})
+        """Rank 0 writes ``<kind>.safetensors`` (between barriers when distributed); returns its path."""
+        path = self.dir / f"{kind}.safetensors"
+        self.dist.barrier()
+        if self.main:
+            extra = {**extra, "settings": asdict(self.settings), "seconds": round(self.elapsed(), 1)}
+            if self.dist.active:
+                extra["world_size"] = self.dist.world
+            save_checkpoint(path, module, self.cfg, kind, metrics=metrics, data_fingerprint=self.fingerprint,
+                            extra=extra)
+        self.dist.barrier()
+        return path
 
 
 def open_data(settings: TrainSettings):

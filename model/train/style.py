@@ -32,8 +32,8 @@ from morphostyle.model.train.common import (
     CAPTIONS_CACHE,
     Run,
     TrainSettings,
+    init_distributed,
     open_data,
-    resolve_device,
     seed_step,
     split_clips,
     stage_optim,
@@ -258,51 +258,55 @@ def save_snapshot(run: Run, step: int, model: MorphoStyle, data: WindowData, cap
 
 
 def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfig | None = None) -> dict[str, float]:
-    """Train (or resume) the style branch; writes ``<run>/style.safetensors`` and ``<run>/presets.safetensors``."""
+    """Train (or resume) the style branch; writes ``<run>/style.safetensors`` and ``<run>/presets.safetensors``
+    (validation is rank 0's; under torchrun ``s.batch`` is the per-process batch, see ``common``)."""
 
     from tqdm import tqdm
 
     cfg = model_config or get_config(s.config)
-    device = resolve_device(s.device)
+    dist, device = init_distributed(s.device)
     cache, pool, fp = open_data(s)
     mean, std = cache.stats()
     data = {sp: WindowData(load_clips(cache, pool, split_clips(cache, sp, s.limit_clips), s.progress and sp == "train"),
                            mean, std) for sp in ("train", "val")}
     captions = shared_captions(data)
-    cap_emb = torch.from_numpy(caption_embeddings(captions, CAPTIONS_CACHE)).to(device)
+    with dist.main_first():  # rank 0 fills the embedding cache, the others read it
+        cap_emb = torch.from_numpy(caption_embeddings(captions, CAPTIONS_CACHE)).to(device)
     weights = Path(s.weights) if s.weights else WEIGHTS
     model, clf_a, content = load_frozen(weights, cfg, device)
     steps = s.steps or DEFAULT_STEPS.get(cfg.name, 1500)
     ocfg = stage_optim(cfg.style_optim, s, steps)  # --lr, --warmup and --batch override the config's
-    batch = ocfg.batch_size
+    batch = ocfg.batch_size * dist.world  # the global batch (one process: --batch)
     pairs = {sp: StylePairs(d) for sp, d in data.items()}
     steps_per_epoch = max(1, int(np.ceil(len(pairs["train"].bandai) / max(1, batch - batch // 2))))
     trainer = StyleTrainer(model, clf_a, content, steps, steps_per_epoch, optim=ocfg)
-    run = Run(s, cfg, fp)
+    run = Run(s, cfg, fp, dist)
     start = 0
     state = run.load_state({"style": model.style}, {"style": trainer.optimizer}) if resume else None
     start = int(state["step"]) if state else 0
-    if state is None:
+    if state is None and run.main:
         run.log_path.unlink(missing_ok=True)
+    trainer.loss_fn = dist.wrap(model.style, trainer.loss_terms, device)
     trainer.step_count = start
     run.log({"step": start, "event": "start", "steps": steps, "batch": batch, "steps_per_epoch": steps_per_epoch,
              "optim": {"lr": ocfg.lr, "warmup": ocfg.warmup_steps, "batch": ocfg.batch_size},
-             "device": str(device), "weights": str(weights)})
-    bar = tqdm(total=steps, initial=start, desc="style", unit="step", disable=not s.progress)
+             "device": str(device), "weights": str(weights), **({"world_size": dist.world} if dist.active else {})})
+    bar = tqdm(total=steps, initial=start, desc="style", unit="step", disable=not (s.progress and dist.main))
     val: dict[str, float] = {}
     for step in range(start, steps):
-        g = seed_step(s.seed, step, 7)
-        b = to_batch(pairs["train"].sample(step_rng(s.seed, step, 7), batch, s.window), cap_emb, device)
+        g = seed_step(s.seed, step, 7, rank=dist.rank)
+        b = to_batch(dist.rows(pairs["train"].sample(step_rng(s.seed, step, 7), batch, s.window)), cap_emb, device)
         out = trainer.step(b, generator=g)
         bar.update(1)
         done = step + 1
         if done % s.log_every == 0 or done == steps:
+            out = dist.mean(out)
             run.log({"step": done, **{k: v for k, v in out.items() if k != "step"}})
             bar.set_postfix(loss=f"{out['total']:.3f}")
-        if done % s.val_every == 0 or done == steps:
+        if (done % s.val_every == 0 or done == steps) and dist.main:
             val = validate(trainer, pairs["val"], cap_emb, device, batch, s.window)
             run.log({"step": done, "val": val})
-        if s.snapshot_every and done % s.snapshot_every == 0:
+        if s.snapshot_every and done % s.snapshot_every == 0 and dist.main:
             save_snapshot(run, done, model, data["train"], cap_emb, device, mean, std, fp)
         if done % s.save_every == 0 or done == steps or done == s.stop_after:
             run.save_state(done, {"style": model.style}, {"style": trainer.optimizer})
@@ -311,10 +315,12 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
             run.log({"step": done, "event": "stopped"})
             return {"stopped_at": done}
     bar.close()
-    if not val:
+    if not val and dist.main:
         val = validate(trainer, pairs["val"], cap_emb, device, batch, s.window)
     run.save_final("style", model.style, {"val": val}, {"steps": steps, "batch": batch, "window": s.window,
                                                              "optim": {"lr": ocfg.lr, "warmup": ocfg.warmup_steps}})
-    write_presets(run.dir, model, data["train"], cap_emb, device, mean, std, fp)
+    if dist.main:
+        write_presets(run.dir, model, data["train"], cap_emb, device, mean, std, fp)
+    dist.barrier()
     run.log({"step": steps, "event": "done", "seconds": round(run.elapsed(), 1)})
     return val

@@ -8,7 +8,8 @@ the content clip performed in the reference's style (the Bandai content x style 
 x_c), on the target body beta; rows without such a target (``has_target`` False) train only the label
 and shape terms. Rows whose style was dropped to the null token are trained towards ``x_plain`` (the
 content in its own style on the target body) when given, and are excluded from the style-guidance term.
-The loop around it (data, validation, checkpoints) is ``train/style.py``.
+The loop around it (data, validation, checkpoints) is ``train/style.py``; in distributed training it
+sets ``loss_fn`` to the DDP-wrapped ``loss_terms`` (``common.Dist.wrap``).
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ class StyleTrainer:
         self.step_count = 0
         self.device = next(model.style.parameters()).device
         self.amp = self.optim_cfg.amp and self.device.type == "cuda"
+        self.loss_fn = self.loss_terms  # what step() calls: (batch, epoch, generator) -> (total, terms)
 
     def loss_terms(self, batch: StyleBatch, epoch: float,
                    generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
@@ -133,7 +135,7 @@ class StyleTrainer:
         ep = self.step_count / self.steps_per_epoch if epoch is None else epoch
         lr = set_lr(self.optimizer, self.step_count, self.optim_cfg, self.total_steps)
         self.optimizer.zero_grad(set_to_none=True)
-        total, terms = self.loss_terms(batch, ep, generator)
+        total, terms = self.loss_fn(batch, ep, generator)
         total.backward()
         grad_norm = clip_gradients(self.model.style.parameters(), self.optim_cfg.grad_clip)
         self.optimizer.step()

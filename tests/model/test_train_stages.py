@@ -2,70 +2,15 @@
 a resumed run continues bit-exactly, the same seed gives the same weights, style training leaves the
 frozen networks bit-identical, and the style pairs follow the stated rule (x* = x_c when styles match)."""
 
-import json
 from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
+from train_tiny import TINY, losses, same, settings, state  # the tiny config and run helpers (tiny_data: conftest)
 
 from morphostyle.model.checkpoint import read_checkpoint
-from morphostyle.model.config import (
-    AlignmentConfig,
-    BackboneConfig,
-    ConvClassifierConfig,
-    FusionConfig,
-    MPSMConfig,
-    RoutingConfig,
-    StyleEncoderConfig,
-    TransformerClassifierConfig,
-    get_config,
-)
-from morphostyle.model.train.common import TrainSettings
-
-TINY = replace(
-    get_config("small"), name="tiny",
-    backbone=BackboneConfig(width=32, depth=1),
-    style_encoder=StyleEncoderConfig(channels=(16, 16, 16), mlp_hidden=16, style_dim=16),
-    routing=RoutingConfig(k=4, hidden=8, joint_dim=8), fusion=FusionConfig(hidden=16),
-    mpsm=MPSMConfig(rank=4, gate_channels=(16, 8)),
-    alignment=AlignmentConfig(movement_channels=16, gru_hidden=16, embed_dim=16, text_hidden=16),
-    style_clf_a=TransformerClassifierConfig(d_model=16, layers=1, heads=2, ff=32),
-    style_clf_b=ConvClassifierConfig(channels=(16, 16, 16)),
-    content_clf=ConvClassifierConfig(channels=(16, 16, 16), seed=41),
-)
-
-
-@pytest.fixture(scope="module")
-def tiny_data(shared_data, tmp_path_factory):
-    from morphostyle.model.train.data import PoolConfig, build_pair_pool
-    from morphostyle.motion.data.dataset import build_cache
-
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("train")
-    build_cache(shared_data, root / "clips", jobs=1, limit_per_dataset=3, progress=False)
-    build_pair_pool(root / "clips", root / "pairs", PoolConfig(bodies=1), progress=False)
-    return root
-
-
-def settings(root, stage, name, **kw):
-    base = dict(stage=stage, config="small", out=str(root / name), steps=8, batch=8, window=32, lr=3e-3, warmup=1,
-                val_every=1000, save_every=1000, log_every=1, cache=str(root / "clips"), pairs=str(root / "pairs"),
-                progress=False)
-    base.update(kw)
-    return TrainSettings(**base)
-
-
-def losses(run_dir, key="loss"):
-    return [r[key] for r in map(json.loads, (run_dir / "log.jsonl").read_text().splitlines()) if key in r]
-
-
-def state(path):
-    return read_checkpoint(path).state
-
-
-def same(a, b):
-    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+from morphostyle.model.config import get_config
 
 
 @pytest.fixture(scope="module")
