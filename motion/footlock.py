@@ -46,7 +46,8 @@ class FootLockConfig:
     # where the joint is, so only the pull to the floor moves it, and later ramps let the foot slide first)
     blend_out: int = 3  # frames over which a released lock's weight ramps back to 0
     max_drift: float = 0.30  # metres: a lock whose free position moved further away is released
-    max_reach: float = 0.999  # fraction of the leg's length the IK may stretch it to
+    max_reach: float = 0.99  # fraction of the leg's length the IK may stretch it to
+    max_rise: float = 0.01  # metres per frame the body may rise back after it was lowered to reach a locked foot
     floor: float = 0.0  # height of the floor plane (metres)
 
 
@@ -122,6 +123,7 @@ class FootLocker:
     def __post_init__(self) -> None:
         self.gates = [ContactGate(self.cfg) for _ in range(4)]  # l ankle, l toe, r ankle, r toe
         self.locks = [_Lock() for _ in range(4)]
+        self.drop = 0.0  # how far the body is lowered now so that the legs reach their locked feet
 
     def process(self, positions: np.ndarray, contacts: np.ndarray, lengths: np.ndarray | None = None) -> np.ndarray:
         """(T, 22, 3) positions, (T, 4) contacts -> (T, 22, 3) with feet locked and above the floor.
@@ -154,8 +156,9 @@ class FootLocker:
 
     def _frame(self, p: np.ndarray, c: np.ndarray, bones: np.ndarray) -> None:  # p (22, 3) modified in place
         cfg = self.cfg
+        goals = []
         for side in (0, 1):
-            hip, knee, ankle, toe = HIPS[side], KNEES[side], ANKLES[side], TOES[side]
+            ankle, toe = ANKLES[side], TOES[side]
             a, t = p[ankle].copy(), p[toe].copy()
             l_foot = float(bones[toe])
             # where the foot would be planted now: shifted down so its lowest joint is on the floor
@@ -173,11 +176,35 @@ class FootLocker:
                 a_goal = t_goal + l_foot * _normalize(a_goal - t_goal)
             else:
                 t_goal = a_goal + l_foot * _normalize(t_goal - a_goal)
+            goals.append((a_goal, t_goal, max(la.weight, lt.weight) > 0))
+        # lower the body (never raise it faster than max_rise) until both legs reach their locked ankles
+        need = 0.0
+        for side, (a_goal, _, locked) in enumerate(goals):
+            if not locked:
+                continue
+            v = a_goal - p[HIPS[side]]
+            reach = (float(bones[KNEES[side]]) + float(bones[ANKLES[side]])) * cfg.max_reach
+            h2 = float(v[0] ** 2 + v[2] ** 2)
+            if h2 < reach * reach:
+                need = max(need, -float(v[1]) - np.sqrt(reach * reach - h2))
+        self.drop = max(need, self.drop - cfg.max_rise, 0.0)
+        if self.drop > 0:
+            locked_targets = [(g[0].copy(), g[1].copy()) for g in goals]
+            p[:, 1] -= self.drop
+            goals = [(a_g, t_g, g[2]) for (a_g, t_g), g in zip(locked_targets, goals, strict=True)]
+        for side in (0, 1):
+            hip, knee, ankle, toe = HIPS[side], KNEES[side], ANKLES[side], TOES[side]
+            a_goal, t_goal, locked = goals[side]
+            a_goal, t_goal = a_goal.copy(), t_goal.copy()
+            if not locked:  # a free foot moves down with the body
+                a_goal[1] -= self.drop
+                t_goal[1] -= self.drop
+            l_foot = float(bones[toe])
             # the floor: neither foot joint below it
             for goal in (a_goal, t_goal):
                 goal[1] = max(goal[1], cfg.floor)
-            new_knee, a_reached = two_bone_ik(p[hip], p[knee], a, a_goal, float(bones[knee]), float(bones[ankle]),
-                                              cfg.max_reach)
+            new_knee, a_reached = two_bone_ik(p[hip], p[knee], p[ankle], a_goal, float(bones[knee]),
+                                              float(bones[ankle]), cfg.max_reach)
             # if the leg could not reach, the toe follows the reached ankle
             t_goal = t_goal + (a_reached - a_goal)
             t_goal = a_reached + l_foot * _normalize(t_goal - a_reached)

@@ -148,7 +148,7 @@ class StreamPipeline:
         self.out_next = 0  # next output frame index
         self.crossfade = W.TailCrossFade()  # rows the last job computed beyond what it emitted
         self.finisher = W.Finisher(finish)  # root, fitted rest, floor, foot locks, root tracking, block to block
-        self.frame0: tuple[np.ndarray, np.ndarray] | None = None  # the output world seen from the source's
+        self.frame0: W.PerformerFrame | None = None  # the output world seen from the performer's
 
     # ------------------------------------------------------------------------------- input
 
@@ -195,7 +195,8 @@ class StreamPipeline:
         else:
             new = self.resampler.push(self.converter.to_canonical(window))  # (K, 22, 3)
             if self.frame0 is None and len(new):
-                self.frame0 = W.source_frame(np.asarray(new[0], np.float64))
+                self.frame0 = W.performer_frame(np.asarray(new[0], np.float64), self.params.body.skeleton,
+                                                self.finisher.cfg.root_scale)
         self.n_src += window.num_frames
         if len(new):
             self._buf = np.concatenate([self._buf, new]) if len(self._buf) else np.array(new)

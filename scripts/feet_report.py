@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from morphostyle.model.infer.stylizer import Stylizer
-from morphostyle.model.infer.windows import FinishConfig, reference_root, source_frame
+from morphostyle.model.infer.windows import FinishConfig, performer_frame, reference_root
 from morphostyle.motion.features import extract_features
 from morphostyle.motion.footlock import toe_skate
 from morphostyle.motion.kinematics import forward_kinematics
@@ -96,9 +96,9 @@ def leaves_low(positions: np.ndarray, rotations: np.ndarray, offsets: np.ndarray
 
 
 def measure(pos_in: np.ndarray, out: np.ndarray, rot: np.ndarray, offsets: np.ndarray, bones: np.ndarray,
-            contact: np.ndarray) -> dict[str, float]:
+            contact: np.ndarray, avatar) -> dict[str, float]:
     n = min(len(out), len(pos_in))
-    ref = reference_root(pos_in[:n, 0], source_frame(pos_in[0]))
+    ref = reference_root(pos_in[:n, 0], performer_frame(pos_in[0], avatar))  # the path scaled to the avatar's legs
     d = np.linalg.norm((out[:n, 0] - ref)[:, [0, 2]], axis=-1)
     feet = out[:n][:, [7, 8, 10, 11], 1].min(axis=1)
     c = contact[: n - 1].max(axis=1) > 0.5
@@ -165,11 +165,13 @@ def main(argv: list[str] | None = None) -> int:
                 contact = extract_features(pos)[:, -4:]
                 off = st.stylize(pos, style, body, None)
                 rows.append({"mode": "offline", "kind": kind, "clip": clip["clip_id"], "style": style, "body": body,
-                             **measure(pos, off.joints, off.rotations, off.rest.offsets, bones, contact)})
+                             **measure(pos, off.joints, off.rotations, off.rest.offsets, bones, contact,
+                                     st.body(body).skeleton)})
                 s = stream_clip(st, pos, style, body, st.default_alpha)
                 fk_rest = off.rest  # the same body; stream rotations are on its own fitted rest
                 rows.append({"mode": "stream", "kind": kind, "clip": clip["clip_id"], "style": style, "body": body,
-                             **measure(pos, s["positions"], s["rotations"], fk_rest.offsets, bones, contact)})
+                             **measure(pos, s["positions"], s["rotations"], fk_rest.offsets, bones, contact,
+                                     st.body(body).skeleton)})
         print(f"{body}: {len(rows)} outputs, {time.time() - t0:.0f} s", flush=True)
     stills = []
     for clip in still[: 4 if args.quick else 12]:

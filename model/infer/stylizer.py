@@ -368,7 +368,8 @@ class Stylizer:
         feats = self.features_of(content)  # (T - 1, 263)
         spans = self.plan.clip_spans(len(feats))
         content = np.asarray(content, np.float64)
-        reference = W.reference_root(content[:, 0], W.source_frame(content[0]))  # (T, 3) the input's root path
+        frame = W.performer_frame(content[0], b.skeleton, self.config.finish.root_scale)
+        reference = W.reference_root(content[:, 0], frame)  # (T, 3) the input's root path
         rows, done = W.finish_clip(spans, self._run_spans(feats, spans, code, b, a), b.skeleton, self.config.finish,
                                    reference, feats[:, -4:])
         return Stylized(done.positions, done.rotations, done.rest, rows.astype(np.float32), b, a)

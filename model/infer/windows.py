@@ -235,6 +235,8 @@ class FinishConfig:
     contacts: str = "input"  # "input": the content rows' contact channels (measured better: docs/feet.md);
     # "output": the decoded rows' own
     root: str = "model"  # "model": the root the model's velocities integrate to; "source": follow the performer
+    root_scale: str = "body"  # "body": the performer's path scaled to the avatar's legs (its own stride keeps its
+    # feet planted); "none": the performer's path as it is (a small avatar then drags its feet to keep up)
     level_toes: bool = True  # the toes' End Sites point forward along the floor, not through it
     lock: FootLockConfig = field(default_factory=FootLockConfig)
     track: RootTrackConfig = field(default_factory=RootTrackConfig)
@@ -242,22 +244,45 @@ class FinishConfig:
     def __post_init__(self) -> None:
         if self.root not in ROOT_MODES:
             raise ConfigError(f"unknown root mode {self.root!r}", hint=f"use one of {', '.join(ROOT_MODES)}")
+        if self.root_scale not in ("body", "none"):
+            raise ConfigError(f"unknown root scale {self.root_scale!r}", hint="use body or none")
         if self.contacts not in CONTACT_SOURCES:
             raise ConfigError(f"unknown contact source {self.contacts!r}",
                               hint=f"use one of {', '.join(CONTACT_SOURCES)}")
 
 
-def source_frame(first_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The output's world frame seen from the source's: (origin (3,), yaw quaternion (4,)) of the first
-    source pose (22, 3), as HumanML3D's placement puts the first frame (root xz at 0, facing +Z)."""
+@dataclass(frozen=True)
+class PerformerFrame:
+    """The output's world seen from the performer's: HumanML3D's placement of the first source frame
+    (root xz at 0, facing +Z) and the scale of the performer's path for the avatar."""
+
+    origin: np.ndarray  # (3,) the first frame's root on the floor plane (y = 0)
+    yaw: np.ndarray  # (4,) quaternion turning the first frame to face +Z
+    scale: float  # horizontal scale of the path: the avatar's leg length / the performer's (or 1)
+
+
+def leg_length(pose: np.ndarray) -> float:
+    """Mean hip-knee-ankle length (metres) of the two legs of one pose (22, 3)."""
+    legs = [np.linalg.norm(pose[h] - pose[k]) + np.linalg.norm(pose[k] - pose[a])
+            for h, k, a in ((1, 4, 7), (2, 5, 8))]
+    return float(np.mean(legs))
+
+
+def performer_frame(first_pose: np.ndarray, avatar: Skeleton | None = None, scale: str = "body") -> PerformerFrame:
+    """The ``PerformerFrame`` of a stream or clip from its first source pose (22, 3); with ``scale`` "body"
+    the path is scaled by ``avatar``'s leg length over the performer's (``FinishConfig.root_scale``)."""
     origin = first_pose[0] * np.array([1.0, 0.0, 1.0])
-    return origin, F.facing_rotation(first_pose - origin)
+    s = 1.0
+    if scale == "body" and avatar is not None:
+        legs = avatar.bone_lengths
+        s = float(np.mean([legs[4] + legs[7], legs[5] + legs[8]])) / max(leg_length(first_pose), 1e-6)
+    return PerformerFrame(origin, F.facing_rotation(first_pose - origin), s)
 
 
-def reference_root(source_root: np.ndarray, frame: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """Source root positions (N, 3) in the source's world -> the output's world (N, 3), y kept."""
-    origin, q = frame
-    return qrot(np.broadcast_to(q, (len(source_root), 4)), np.asarray(source_root, np.float64) - origin)
+def reference_root(source_root: np.ndarray, frame: PerformerFrame) -> np.ndarray:
+    """Source root positions (N, 3) in the performer's world -> the output's world (N, 3), y kept."""
+    d = (np.asarray(source_root, np.float64) - frame.origin) * [frame.scale, 1.0, frame.scale]  # (N, 3)
+    return qrot(np.broadcast_to(frame.yaw, (len(d), 4)), d)
 
 
 def level_toes(rotations: np.ndarray, root: np.ndarray, rest: Skeleton) -> np.ndarray:

@@ -78,9 +78,11 @@ def test_bones_exact_floor_respected_and_planted_feet_held() -> None:
     # during a held toe contact the toe is on the floor and does not move
     locked = c[:, 1] > 0.5
     assert np.median(out[locked, TOES[0], 1]) < 0.005
-    # joints other than the legs are untouched
+    # joints other than the legs only move down together, as much as the legs need to reach planted feet
     others = [j for j in range(22) if j not in (4, 5, 7, 8, 10, 11)]
-    assert np.array_equal(out[:, others], p[:, others])
+    assert np.array_equal(out[:, others][..., [0, 2]], p[:, others][..., [0, 2]])
+    dy = p[:, others, 1] - out[:, others, 1]  # (T, 16)
+    assert np.allclose(dy, dy[:, :1]) and dy.min() >= -1e-12 and np.diff(dy[:, 0]).min() >= -0.01 - 1e-12
 
 
 def test_two_bone_ik_reaches_keeps_lengths_and_swing_plane() -> None:
