@@ -52,10 +52,8 @@ def _run(args) -> int:
         from morphostyle.model.train.style import train_style as fn
     from morphostyle.model.train.common import close_distributed
 
-    try:
-        fn(s, resume=args.resume, model_config=cfg)  # under torchrun: one process of the run (common.Dist)
-    finally:
-        close_distributed()
+    fn(s, resume=args.resume, model_config=cfg)  # under torchrun: one process of the run (common.Dist)
+    close_distributed()  # not after an error: the other ranks may never reach the closing barrier
     return 0
 
 

@@ -197,8 +197,9 @@ def init_distributed(device_name: str) -> tuple[Dist, torch.device]:
 
 
 def close_distributed() -> None:
-    """Leave the process group (after a stage, when one was joined)."""
+    """Leave the process group (after a stage, when one was joined), once every rank got there."""
     if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.barrier()
         torch.distributed.destroy_process_group()
 
 
