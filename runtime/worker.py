@@ -124,7 +124,8 @@ class Worker:
         self.budgets = Budgets(config.max_pending_windows, config.max_pending_windows_per_conn,
                                config.max_queue_bytes_per_conn, config.reserve_streams, config.reserved_share)
         self.batch_timer = BatchTimer()
-        self.offload = Offload(config.offload_threads)  # text / reference / body work off the event loop
+        # text / reference / body work off the event loop, in a process pool started on first use
+        self.offload = Offload(config.offload_threads, styles=self.styles, bodies=self.bodies)
         self.started = clock()
         self.endpoint = ""
         self.pub_endpoint: str | None = None
