@@ -18,7 +18,10 @@ parent and rotates its children; a joint's local translation is its OFFSET unles
 channels, which then *replace* the offset (the common reading of 6-channel joints, e.g. the
 Bandai Namco files, whose position channels repeat their offsets). An Euler channel order
 ``Zrotation Xrotation Yrotation`` is the intrinsic rotation ``R = Rz @ Rx @ Ry`` (degrees in the
-file). Every malformed file raises :class:`~morphostyle.errors.DataError` naming the file and line.
+file). Every malformed file raises :class:`~morphostyle.errors.DataError` naming the file and line, and
+so does a file over the caps (:data:`MAX_BVH_BYTES` of text, :data:`MAX_BVH_FRAME_JOINTS` frames x joints),
+checked before the motion is read or allocated; raise them with ``read_bvh(..., max_bytes=,
+max_frame_joints=)`` or ``MORPHOSTYLE_BVH_MAX_BYTES`` / ``MORPHOSTYLE_BVH_MAX_FRAME_JOINTS``.
 
 The writer (:func:`write_bvh`, :func:`format_bvh`) writes standard HIERARCHY/MOTION text that
 Blender's importer reads: tabs, a 6-channel root, 3 rotation channels per joint, an End Site on
@@ -252,18 +255,71 @@ def list_bvh_members(archive: str | os.PathLike) -> list[str]:
 
 # ----------------------------------------------------------------------------------- reading
 
+# Caps on what one BVH may cost, checked before anything the size of the motion is allocated (parsing takes
+# roughly 20 bytes of memory per byte of text and ~100 bytes per joint-frame). Raise them per call
+# (read_bvh(..., max_bytes=, max_frame_joints=)) or for the process with the environment variables below.
+MAX_BVH_BYTES = 128 * 2**20  # file size (text bytes)
+MAX_BVH_FRAME_JOINTS = 5_000_000  # 'Frames:' x joints (e.g. 100,000 frames of 50 joints)
+ENV_MAX_BYTES = "MORPHOSTYLE_BVH_MAX_BYTES"
+ENV_MAX_FRAME_JOINTS = "MORPHOSTYLE_BVH_MAX_FRAME_JOINTS"
+
+
+def bvh_caps(max_bytes: int | None = None, max_frame_joints: int | None = None) -> tuple[int, int]:
+    """(max bytes, max frames x joints): the arguments, else the environment variables, else the defaults."""
+    caps = []
+    for given, env, default in ((max_bytes, ENV_MAX_BYTES, MAX_BVH_BYTES),
+                                (max_frame_joints, ENV_MAX_FRAME_JOINTS, MAX_BVH_FRAME_JOINTS)):
+        if given is None:
+            raw = os.environ.get(env)
+            try:
+                given = int(float(raw)) if raw else default
+            except ValueError:
+                raise DataError(f"{env}={raw!r} is not a number", f"set {env} to an integer, e.g. {default}") from None
+        caps.append(int(given))
+    return caps[0], caps[1]
+
+
+def source_size(source: Source) -> int | None:
+    """Bytes of a BVH source (a file's size, a zip member's uncompressed size), None when unknown."""
+    path, member = split_source(source)
+    try:
+        if member is None:
+            return path.stat().st_size
+        with zipfile.ZipFile(path) as zf:
+            return zf.getinfo(member).file_size
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return None  # read_source_text names the problem
+
+
+def _too_big(name: str, what: str, value: int, cap: int, arg: str, env: str) -> DataError:
+    return DataError(f"{name}: {what} {value:,} exceeds the cap of {cap:,}",
+                     f"split the file, or raise the cap: read_bvh(..., {arg}=N) or the environment variable "
+                     f"{env}=N")
+
+
 def read_bvh(
     source: Source,
     units: str | float = "auto",
     end_sites_as_joints: bool = False,
+    *,
+    max_bytes: int | None = None,
+    max_frame_joints: int | None = None,
 ) -> BVH:
     """Read a BVH file (path, ``"archive.zip::member"`` or ``(zip, member)``) into metres.
 
     ``units``: ``"auto"`` (detect from the rest skeleton, :func:`detect_units`), a name in
     :data:`UNITS`, or metres per file unit. ``end_sites_as_joints`` appends every End Site as a
-    rotation-less joint named ``<parent>_end`` (numbered if a joint has several).
+    rotation-less joint named ``<parent>_end`` (numbered if a joint has several). A file over
+    ``max_bytes`` or whose ``Frames:`` x joints is over ``max_frame_joints`` is a ``DataError`` before
+    it is read or parsed (defaults :data:`MAX_BVH_BYTES`, :data:`MAX_BVH_FRAME_JOINTS`, or the
+    environment variables ``MORPHOSTYLE_BVH_MAX_BYTES`` / ``MORPHOSTYLE_BVH_MAX_FRAME_JOINTS``).
     """
-    return parse_bvh(read_source_text(source), source_name(source), units, end_sites_as_joints)
+    cap_bytes, cap_fj = bvh_caps(max_bytes, max_frame_joints)
+    size = source_size(source)
+    if size is not None and size > cap_bytes:
+        raise _too_big(source_name(source), "file size (bytes)", size, cap_bytes, "max_bytes", ENV_MAX_BYTES)
+    return parse_bvh(read_source_text(source), source_name(source), units, end_sites_as_joints,
+                     max_bytes=cap_bytes, max_frame_joints=cap_fj)
 
 
 def parse_bvh(
@@ -271,13 +327,23 @@ def parse_bvh(
     name: str = "<string>",
     units: str | float = "auto",
     end_sites_as_joints: bool = False,
+    *,
+    max_bytes: int | None = None,
+    max_frame_joints: int | None = None,
 ) -> BVH:
-    """Parse BVH text (see :func:`read_bvh`); ``name`` is used in error messages."""
+    """Parse BVH text (see :func:`read_bvh`, also for the caps); ``name`` is used in error messages."""
+    cap_bytes, cap_fj = bvh_caps(max_bytes, max_frame_joints)
+    if len(text) > cap_bytes:
+        raise _too_big(name, "text size (characters)", len(text), cap_bytes, "max_bytes", ENV_MAX_BYTES)
     lines = text.splitlines()
     h = _parse_hierarchy(lines, name)
     motion_line = h["motion_line"]
     nchan = sum(len(c) for c in h["channels"])
     frames, frame_time, first_data = _parse_motion_header(lines, motion_line, name)
+    joints = len(h["names"]) + (len(h["end_sites"]) if end_sites_as_joints else 0)
+    if frames * max(joints, 1) > cap_fj:  # checked before the frames are parsed and the motion allocated
+        raise _too_big(name, f"'Frames: {frames}' x {joints} joints =", frames * max(joints, 1), cap_fj,
+                       "max_frame_joints", ENV_MAX_FRAME_JOINTS)
     data = _parse_frames(lines, first_data, frames, nchan, name)  # (T, C)
 
     scale = _resolve_units(units, h, name)
