@@ -71,12 +71,20 @@ def cmd_stream(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from morphostyle.runtime.export import collect, frames_from_session, write_outputs
+    from morphostyle.runtime.export import collect, frames_from_session, salvage_session, write_outputs
 
-    sid, frames = frames_from_session(args.session, args.stream)
-    data = collect(frames)
+    salvage = records = None
+    if args.salvage:
+        records, salvage = salvage_session(args.session)
+        print(salvage.summary(), file=sys.stderr)
+    sid, frames = frames_from_session(args.session, args.stream, records=records)
+    gaps: list[tuple[int, int]] | None = [] if args.salvage else None
+    data = collect(frames, gaps)
     write_outputs(data, args.output)
-    print(json.dumps({"stream": sid, "frames": int(len(data["frame_index"])), "output": args.output}))
+    out = {"stream": sid, "frames": int(len(data["frame_index"])), "output": args.output}
+    if salvage is not None:
+        out["salvage"] = {**salvage.as_dict(), "frame_gaps": gaps}
+    print(json.dumps(out))
     return 0
 
 
@@ -196,6 +204,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("session")
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--stream", default=None)
+    p.add_argument("--salvage", action="store_true",
+                   help="a damaged session: keep every readable record, say what was dropped")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="latency and throughput of the worker beside a naive baseline")
