@@ -19,4 +19,10 @@ PIP="python -m pip install -q --disable-pip-version-check"
 python -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.13.0') else 1)" 2>/dev/null \
     || $PIP torch==2.13.0
 $PIP -e ".[dev,body]"
+# The JavaScript client's packages (its conformance test runs under pytest: tests/protocol/test_js_client.py).
+if command -v npm >/dev/null 2>&1; then
+    npm ci --prefix clients/js --no-audit --no-fund --loglevel=error
+else
+    echo "setup: npm not found; the JavaScript client's conformance test will be skipped" >&2
+fi
 echo "setup: done ($(python -c 'import torch; print("torch", torch.__version__)'))"
