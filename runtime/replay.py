@@ -28,7 +28,7 @@ from morphostyle.protocol.limits import LIMIT_CEILINGS
 from morphostyle.protocol.session import read_session
 
 SKIP_TYPES = frozenset({"heartbeat", "stats_reply"})
-FLOAT_FIELDS = ("positions", "rotations", "root", "heading")
+FLOAT_FIELDS = ("positions", "rotations", "root", "heading", "rest_offsets")
 
 
 @dataclass
@@ -75,6 +75,10 @@ def compare(a: m.Message, b: m.Message, atol: float) -> tuple[bool, float]:
         diff = 0.0
         for name in FLOAT_FIELDS:
             x, y = getattr(a, name), getattr(b, name)
+            if x is None or y is None:  # optional arrays (rest_offsets): both absent or both present
+                if x is not y:
+                    return False, float("inf")
+                continue
             if x.shape != y.shape:
                 return False, float("inf")
             diff = max(diff, float(np.abs(x.astype(np.float64) - y).max()))
