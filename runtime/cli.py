@@ -110,7 +110,7 @@ def cmd_vmc(args: argparse.Namespace) -> int:
     from morphostyle.runtime.vmc import VmcBridge
 
     host, _, port = args.osc.rpartition(":")
-    bridge = VmcBridge(args.pub, host or "127.0.0.1", int(port), stream=args.stream)
+    bridge = VmcBridge(args.pub, host or "127.0.0.1", int(port), stream=args.stream, names=args.names)
     print(json.dumps({"event": "bridging", "pub": args.pub, "osc": args.osc, "stream": args.stream}), flush=True)
     bridge.run(duration=args.duration, install_signals=True)
     print(json.dumps({"event": "done", "bundles": bridge.bundles}))
@@ -180,6 +180,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pub", default="tcp://127.0.0.1:5556", help="the worker's PUB endpoint")
     p.add_argument("--stream", default=None, help="stream id (default: every stream)")
     p.add_argument("--osc", default="127.0.0.1:39539", help="VMC receiver host:port")
+    p.add_argument("--names", default="unity", help="bone names: unity (HumanBodyBones), mixamo, smpl, or a JSON "
+                   "file mapping every canonical joint to the avatar's bone")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.set_defaults(func=cmd_vmc)
 

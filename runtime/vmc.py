@@ -2,29 +2,48 @@
 VNyan) consume the worker's frames unchanged.
 
 The bridge subscribes to the worker's PUB socket (one stream or all) and sends, for every output
-frame, one OSC bundle over UDP (python-osc): ``/VMC/Ext/Root/Pos`` (the avatar root at the origin),
-one ``/VMC/Ext/Bone/Pos name px py pz qx qy qz qw`` per canonical joint with its Unity
-``HumanBodyBones`` name, ``/VMC/Ext/T`` (stream time, s) and ``/VMC/Ext/OK 1``. ``Hips`` carries the
-pelvis's world position and rotation; every other bone its local offset and local rotation.
+frame, one OSC bundle over UDP (python-osc):
 
-Rotations are made relative to a T-pose (VMC receivers treat identity local rotations as the
-humanoid's T-pose): inverse kinematics of the frame's joint positions on the canonical skeleton in
-a T-pose (arms out along +-X) with the stream's own bone lengths. Then they are converted from
-MorphoStyle's right-handed frame (Y up, +Z forward, +X to the body's left) to Unity's left-handed
-one (Y up, +Z forward, +X to the body's right): mirroring x maps a position (x, y, z) to (-x, y, z)
-and a quaternion (w, x, y, z) to (w, x, -y, -z); VMC's order is (x, y, z, w).
+* ``/VMC/Ext/Root/Pos "root" px py pz qx qy qz qw``: the avatar's root, on the floor under the
+  pelvis (x, 0, z of ``frames.root``) and turned by the stream's heading (``frames.heading``, a yaw
+  about +Y);
+* one ``/VMC/Ext/Bone/Pos name px py pz qx qy qz qw`` per canonical joint, named by the bone map
+  (Unity ``HumanBodyBones`` by default; ``names``: another set of ``motion/names.py`` or a map of
+  canonical joint -> bone name), with the bone's local position and rotation: ``Hips`` relative to
+  the root, every other bone relative to its parent, its position the target body's real rest
+  offset;
+* ``/VMC/Ext/T`` (stream time, s) and ``/VMC/Ext/OK 1``.
+
+Rest and rotations: the worker's rotations are relative to the rest of ``frames.rest_offsets`` (the
+target body's bones, section 1 of SPEC.md). VMC receivers treat identity local rotations as the
+humanoid's T-pose, so rest and rotations are re-expressed exactly on the T-pose of
+``motion/rest_pose.to_tpose`` (same world positions, same bone lengths): the ``Bone/Pos`` positions
+are that T-pose's offsets, and FK of them with the rotations from the root rebuilds the worker's
+joint positions. (A frames message without ``rest_offsets``, from a 1.0 worker, falls back to the
+canonical directions at the frame's measured bone lengths, solved by inverse kinematics.)
+
+Everything is then converted from MorphoStyle's right-handed frame (Y up, +Z forward, +X to the
+body's left) to Unity's left-handed one (Y up, +Z forward, +X to the body's right): mirroring x maps a
+position (x, y, z) to (-x, y, z) and a quaternion (w, x, y, z) to (w, x, -y, -z); VMC's order is
+(x, y, z, w).
 """
 
 from __future__ import annotations
 
+import json
 import socket
+from pathlib import Path
 
 import numpy as np
 import zmq
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
+from morphostyle.errors import ConfigError
 from morphostyle.motion.kinematics import inverse_kinematics
+from morphostyle.motion.names import NAME_SETS
+from morphostyle.motion.rest_pose import to_tpose
+from morphostyle.motion.rotations import qinv, qmul, qrot
 from morphostyle.motion.skeleton import JOINT_NAMES, PARENTS, RAW_OFFSETS, Skeleton, bone_lengths_of
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.codec import decode_pub, pub_topic
@@ -32,25 +51,31 @@ from morphostyle.protocol.errors import ProtocolError
 from morphostyle.protocol.limits import LIMIT_CEILINGS
 from morphostyle.runtime.loop import StepLoop
 
-# Canonical joint -> Unity HumanBodyBones.
-HUMAN_BONES: dict[str, str] = {
-    "pelvis": "Hips", "left_hip": "LeftUpperLeg", "right_hip": "RightUpperLeg", "spine1": "Spine",
-    "left_knee": "LeftLowerLeg", "right_knee": "RightLowerLeg", "spine2": "Chest", "left_ankle": "LeftFoot",
-    "right_ankle": "RightFoot", "spine3": "UpperChest", "left_foot": "LeftToes", "right_foot": "RightToes",
-    "neck": "Neck", "left_collar": "LeftShoulder", "right_collar": "RightShoulder", "head": "Head",
-    "left_shoulder": "LeftUpperArm", "right_shoulder": "RightUpperArm", "left_elbow": "LeftLowerArm",
-    "right_elbow": "RightLowerArm", "left_wrist": "LeftHand", "right_wrist": "RightHand",
-}
-LEFT_ARM = (16, 18, 20)  # bones collar->shoulder, shoulder->elbow, elbow->wrist: +X in a T-pose
-RIGHT_ARM = (17, 19, 21)
+# Canonical joint -> Unity HumanBodyBones (the default bone map).
+HUMAN_BONES: dict[str, str] = dict(zip(JOINT_NAMES, NAME_SETS["unity"], strict=True))
 
 
-def tpose_directions() -> np.ndarray:
-    """Unit rest directions (22, 3) of the canonical skeleton in a T-pose."""
-    d = RAW_OFFSETS.copy()
-    d[list(LEFT_ARM)] = (1.0, 0.0, 0.0)
-    d[list(RIGHT_ARM)] = (-1.0, 0.0, 0.0)
-    return d
+def bone_map(names: str | dict[str, str] | None = None) -> dict[str, str]:
+    """Canonical joint -> bone name: a name set of ``motion/names.py`` ("unity", "mixamo", "smpl"), a JSON
+    file of such a map (``{"pelvis": "Hips", ...}``, every canonical joint), or the map itself."""
+    if names is None:
+        return dict(HUMAN_BONES)
+    if isinstance(names, str):
+        if names in NAME_SETS:
+            return dict(zip(JOINT_NAMES, NAME_SETS[names], strict=True))
+        path = Path(names)
+        if not path.is_file():
+            raise ConfigError(f"bone map {names!r} is neither a name set nor a file",
+                              f"use one of {', '.join(NAME_SETS)} or a JSON file mapping every canonical joint")
+        try:
+            names = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"bone map {path}: not readable JSON ({exc})") from None
+    if not isinstance(names, dict) or set(names) != set(JOINT_NAMES) or \
+            not all(isinstance(v, str) and v for v in names.values()) or len(set(names.values())) != len(names):
+        raise ConfigError("a bone map names every canonical joint once, with distinct bone names",
+                          f"the joints: {', '.join(JOINT_NAMES)}")
+    return dict(names)
 
 
 def to_unity_position(p: np.ndarray) -> np.ndarray:
@@ -67,29 +92,61 @@ def to_unity_quat(q: np.ndarray) -> np.ndarray:
     return out
 
 
-def frame_bundles(frames: m.Frames) -> list[bytes]:
-    """One OSC bundle (datagram bytes) per frame of a frames message."""
+def yaw_quat(heading: np.ndarray) -> np.ndarray:
+    """(N,) yaw about +Y (0 faces +Z, positive toward +X) -> (N, 4) quaternions w, x, y, z."""
+    h = np.asarray(heading, np.float64)
+    out = np.zeros(h.shape + (4,))
+    out[..., 0] = np.cos(h / 2)
+    out[..., 2] = np.sin(h / 2)
+    return out
+
+
+def vmc_pose(frames: m.Frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the bundles of a frames message carry, in MorphoStyle's frame: root positions (N, 3) and
+    rotations (N, 4), Hips position relative to the root (N, 3), T-pose offsets (22, 3) and local
+    T-pose rotations (N, 22, 4) (joint 0: relative to the root)."""
     pos = np.asarray(frames.positions, np.float64)  # (N, 22, 3)
-    lengths = np.median(bone_lengths_of(pos), axis=0)  # (22,)
-    rest = Skeleton(JOINT_NAMES, PARENTS, tpose_directions() * lengths[:, None])
-    rot = to_unity_quat(inverse_kinematics(pos, rest))  # (N, 22, 4) local, T-pose relative
-    hips = to_unity_position(pos[:, 0])  # (N, 3)
-    local = to_unity_position(rest.offsets)  # (22, 3)
+    if frames.rest_offsets is not None:
+        rest = Skeleton(JOINT_NAMES, PARENTS, np.asarray(frames.rest_offsets, np.float64))
+        rot = np.asarray(frames.rotations, np.float64)  # (N, 22, 4) on rest
+    else:
+        lengths = np.median(bone_lengths_of(pos), axis=0)  # (22,)
+        rest = Skeleton(JOINT_NAMES, PARENTS, RAW_OFFSETS * lengths[:, None])
+        rot = inverse_kinematics(pos, rest)  # (N, 22, 4)
+    tpose, trot = to_tpose(rest, rot)  # same world positions on a T-pose rest
+    root_pos = pos[:, 0].copy()  # (N, 3)
+    root_pos[:, 1] = 0.0
+    root_rot = yaw_quat(frames.heading)  # (N, 4)
+    inv = qinv(root_rot)
+    hips = qrot(inv, pos[:, 0] - root_pos)  # (N, 3) in the root's frame
+    trot = np.array(trot)
+    trot[:, 0] = qmul(inv, trot[:, 0])  # Hips relative to the root
+    offsets = np.array(tpose.offsets)
+    offsets[0] = 0.0
+    return root_pos, root_rot, hips, offsets, trot
+
+
+def _message(address: str, name: str, p: np.ndarray, q: np.ndarray) -> bytes:
+    msg = OscMessageBuilder(address)
+    msg.add_arg(name)
+    w, x, y, z = q
+    for v in (p[0], p[1], p[2], x, y, z, w):
+        msg.add_arg(float(v), "f")
+    return msg.build()
+
+
+def frame_bundles(frames: m.Frames, names: dict[str, str] | None = None) -> list[bytes]:
+    """One OSC bundle (datagram bytes) per frame of a frames message; ``names``: the bone map."""
+    names = names or HUMAN_BONES
+    root_pos, root_rot, hips, offsets, rot = vmc_pose(frames)
+    root_pos, root_rot = to_unity_position(root_pos), to_unity_quat(root_rot)
+    hips, offsets, rot = to_unity_position(hips), to_unity_position(offsets), to_unity_quat(rot)
     out = []
-    for i in range(len(pos)):
+    for i in range(len(root_pos)):
         b = OscBundleBuilder(IMMEDIATELY)
-        msg = OscMessageBuilder("/VMC/Ext/Root/Pos")
-        for v in ("root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0):
-            msg.add_arg(v) if isinstance(v, str) else msg.add_arg(float(v), "f")
-        b.add_content(msg.build())
-        for j, name in enumerate(JOINT_NAMES):
-            p = hips[i] if j == 0 else local[j]
-            w, x, y, z = rot[i, j]
-            msg = OscMessageBuilder("/VMC/Ext/Bone/Pos")
-            msg.add_arg(HUMAN_BONES[name])
-            for v in (p[0], p[1], p[2], x, y, z, w):
-                msg.add_arg(float(v), "f")
-            b.add_content(msg.build())
+        b.add_content(_message("/VMC/Ext/Root/Pos", "root", root_pos[i], root_rot[i]))
+        for j, joint in enumerate(JOINT_NAMES):
+            b.add_content(_message("/VMC/Ext/Bone/Pos", names[joint], hips[i] if j == 0 else offsets[j], rot[i, j]))
         t = OscMessageBuilder("/VMC/Ext/T")
         t.add_arg(float(frames.frame_index[i]) / 20.0, "f")
         b.add_content(t.build())
@@ -106,7 +163,8 @@ class VmcBridge(StepLoop):
     thread_name = "morphostyle-vmc"
 
     def __init__(self, pub: str, host: str = "127.0.0.1", port: int = 39539, *, stream: str | None = None,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, names: str | dict[str, str] | None = None) -> None:
+        self.names = bone_map(names)
         self.ctx = context or zmq.Context.instance()
         self.sub = self.ctx.socket(zmq.SUB)
         self.sub.setsockopt(zmq.LINGER, 0)
@@ -133,7 +191,7 @@ class VmcBridge(StepLoop):
                 continue
             if isinstance(msg, m.Frames):
                 self.frames_seen += len(msg.frame_index)
-                for dgram in frame_bundles(msg):
+                for dgram in frame_bundles(msg, self.names):
                     self.udp.sendto(dgram, self.target)
                     sent += 1
                     self.bundles += 1
