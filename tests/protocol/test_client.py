@@ -18,6 +18,7 @@ import zmq
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.client import AsyncClient, Client, ClientError, collect
 from morphostyle.protocol.codec import decode
+from morphostyle.protocol.limits import DEFAULT_LIMITS
 
 
 @pytest.fixture(scope="module")
@@ -145,3 +146,48 @@ def test_async_request_without_an_answer_times_out():
     finally:
         silent.close(0)
         ctx.term()
+
+
+def test_a_refused_window_is_not_consumed_and_the_client_numbering_goes_back(worker, walk):
+    with Client(worker.endpoint) as c:
+        c.open_stream("refused", fps=30.0, mode="stream", hop=16, lookahead=16)
+        c.send_window("refused", positions=walk[:15])
+        c.send_window("refused", positions=walk[15:30, :10])  # 10 joints: input_mismatch, not consumed
+        c.send_window("refused", positions=walk[15:30])  # numbered 30 before the refusal arrives: out_of_order
+        errors = []
+        while len(errors) < 2:
+            msg = c.recv(10)
+            if isinstance(msg, m.Error):
+                errors.append(msg.code)
+        assert errors == ["input_mismatch", "out_of_order"]
+        assert c.next_frame["refused"] == 15
+        for i in range(15, 90, 15):
+            c.send_window("refused", positions=walk[i : i + 15])
+        c.close_stream("refused")
+        got = collect(list(c.frames("refused")))
+        assert len(got["frame_index"]) == 60  # 90 source frames at 30 fps, every one taken once
+        assert not [x for x in c.inbox if isinstance(x, m.Error)]
+
+
+def test_hello_is_enforced_and_closed_answers_close(worker):
+    with Client(worker.endpoint, hello=False) as c:
+        with pytest.raises(ClientError) as e:
+            c.stats()
+        assert e.value.code == "hello_required"
+        c.hello()
+        with pytest.raises(ClientError) as e:
+            c.hello()
+        assert e.value.code == "hello_repeated"
+        c.open_stream("short")
+        closed = c.request(m.Close(stream="short", flush=False, msg_id="bye"), m.Closed)
+        assert closed.reply_to == "bye" and closed.reason == "client"
+
+
+def test_a_1_0_peer_gets_1_0_messages():
+    welcome = m.Welcome(server="w", protocol="1.0", checkpoint="c", limits=DEFAULT_LIMITS, rig_joints={"r": ("a",)},
+                        beta_dim=6)
+    old = m.for_version(welcome, "1.0")
+    assert old.version == "1.0" and old.rig_joints is None and old.beta_dim is None
+    err = m.for_version(m.Error(code="joint_order", message="x"), "1.0")
+    assert err.code == "input_mismatch"
+    assert m.for_version(welcome, m.Welcome.__dataclass_fields__["version"].default) is welcome
