@@ -64,6 +64,7 @@ class LiveConfig:
     spacing: float = 1.4  # metres between the input and the output figure
     crossfade: int = 16  # output frames over which a key's change is blended in
     timeout: float = 30.0  # seconds to wait for replies and for the subscription
+    sub_buffer: int = 64  # frames messages kept when the viewer falls behind; older ones are dropped
 
 
 def _sid() -> str:
@@ -296,7 +297,10 @@ class PubSource:
     With ``inputs`` (the controller's :class:`InputLog`), each frame shows the input pose the output
     answers on the left and the output on the right; without, the output alone. ``display_fps`` is
     set by the drawing loop and shown in the overlay (``compact``: only style, body, alpha, fps and
-    latency, for small clips); ``stop()`` ends the iteration from any thread."""
+    latency, for small clips); ``stop()`` ends the iteration from any thread. A viewer that falls
+    behind keeps the latest ``config.sub_buffer`` frames messages and drops older ones (counted in
+    ``frames_dropped``; ``closed``, errors and acks are always kept): ZMQ_CONFLATE does not work with
+    multipart messages, so the SUB is drained into a bounded buffer on every receive."""
 
     num_frames: int | None = None
 
@@ -323,23 +327,61 @@ class PubSource:
         self._sock_lock = threading.Lock()
         self.sock = (context or zmq.Context.instance()).socket(zmq.SUB)
         self.sock.setsockopt(zmq.LINGER, 0)
-        self.sock.setsockopt(zmq.RCVHWM, 100000)
+        self.sock.setsockopt(zmq.RCVHWM, self.rcvhwm)
         self.sock.setsockopt(zmq.SUBSCRIBE, pub_topic(self.stream) if self.stream else b"")
         self.sock.connect(config.pub)
         self._early: deque[m.Message] = deque()
+        self._latest: deque[m.Message] = deque()  # received, not yet iterated: at most sub_buffer frames
+        self._latest_frames = 0  # frames messages in _latest
+        self.frames_dropped = 0  # output frames dropped because the viewer fell behind (oldest first)
 
     # ------------------------------------------------------------------ receiving
+    @property
+    def rcvhwm(self) -> int:
+        """Messages ZeroMQ queues for this SUB while nobody reads (the PUB drops the newest beyond)."""
+        return max(256, 4 * self.config.sub_buffer)
+
+    def _keep(self, msg: m.Message) -> None:
+        """Queue ``msg``; past ``sub_buffer`` frames messages the oldest one is dropped (meta messages stay)."""
+        buf = self._latest
+        if isinstance(msg, m.Frames):
+            if self._latest_frames >= max(1, self.config.sub_buffer):
+                for i, old in enumerate(buf):
+                    if isinstance(old, m.Frames):
+                        del buf[i]
+                        self._latest_frames -= 1
+                        self.frames_dropped += len(old.frame_index)
+                        break
+            self._latest_frames += 1
+        buf.append(msg)
+
+    def _pull(self) -> None:
+        """Everything ZeroMQ holds now (at most ``rcvhwm`` messages), decoded into the bounded buffer."""
+        for _ in range(self.rcvhwm):
+            try:
+                raw = self.sock.recv_multipart(zmq.NOBLOCK, copy=False)
+            except zmq.Again:
+                return
+            try:
+                self._keep(decode_pub(raw, LIMIT_CEILINGS))
+            except ProtocolError:
+                continue  # not ours to answer (a SUB cannot reply); a malformed copy is skipped
+
     def _recv(self, timeout: float) -> m.Message | None:
         if self._early:
             return self._early.popleft()
         with self._sock_lock:  # close() from another thread waits for a poll in progress
-            if self.sock.closed or not self.sock.poll(int(timeout * 1000)):
+            if self.sock.closed:
                 return None
-            raw = self.sock.recv_multipart(copy=False)
-        try:
-            return decode_pub(raw, LIMIT_CEILINGS)
-        except ProtocolError:
-            return None  # not ours to answer (a SUB cannot reply); a malformed copy is skipped
+            self._pull()
+            if not self._latest and self.sock.poll(int(timeout * 1000)):
+                self._pull()
+        if not self._latest:
+            return None
+        msg = self._latest.popleft()
+        if isinstance(msg, m.Frames):
+            self._latest_frames -= 1
+        return msg
 
     def sync(self, controller: StreamController, timeout: float | None = None) -> None:
         """Wait until this subscription is live: probe until the probe's ack comes in on PUB."""
