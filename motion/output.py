@@ -69,8 +69,15 @@ def resample_motion(skeleton: Skeleton, rotations: np.ndarray, root: np.ndarray,
     trans[:, 0] = root
     rot, tr = resample_local(np.asarray(rotations, np.float64), trans, fps_in, fps_out)
     rot = rot / np.linalg.norm(rot, axis=-1, keepdims=True)
-    joints, _ = forward_kinematics(rot, tr[:, 0], skeleton.offsets, skeleton.parents)
-    return rot, tr[:, 0], joints
+    root_out = tr[:, 0].copy()  # (T', 3)
+    joints, _ = forward_kinematics(rot, root_out, skeleton.offsets, skeleton.parents)
+    if len(rot) != len(rotations):  # an interpolated pose may dip below the floor the input's frames kept
+        floor = min(float(np.min(forward_kinematics(np.asarray(rotations, np.float64), np.asarray(root, np.float64),
+                                                    skeleton.offsets, skeleton.parents)[0][..., 1])), 0.0)
+        lift = np.maximum(floor - joints[..., 1].min(axis=1), 0.0)  # (T',)
+        root_out[:, 1] += lift
+        joints[..., 1] += lift[:, None]
+    return rot, root_out, joints
 
 
 def write_motion(path: str | os.PathLike, skeleton: Skeleton, rotations: np.ndarray, root: np.ndarray,
