@@ -24,6 +24,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from morphostyle.errors import ConfigError, DataError
+from morphostyle.motion.resample import resample_positions
 from morphostyle.motion.skeleton import NUM_JOINTS
 from morphostyle.viewer.scene import Actor, Overlay, ViewFrame, side_offsets
 
@@ -48,19 +49,6 @@ class Clip:
     color: tuple[float, float, float] | None = None
 
 
-def resample(positions: np.ndarray, src_fps: float, dst_fps: float) -> np.ndarray:
-    """Linear resampling of (T, J, 3) positions from ``src_fps`` to ``dst_fps`` (same duration)."""
-    if abs(src_fps - dst_fps) < 1e-9 or positions.shape[0] < 2:
-        return positions
-    duration = (positions.shape[0] - 1) / src_fps
-    n = int(np.floor(duration * dst_fps + 1e-9)) + 1
-    t = np.arange(n) / dst_fps * src_fps  # fractional source frames
-    i0 = np.clip(np.floor(t).astype(int), 0, positions.shape[0] - 1)
-    i1 = np.minimum(i0 + 1, positions.shape[0] - 1)
-    w = (t - i0)[:, None, None]
-    return (1.0 - w) * positions[i0] + w * positions[i1]
-
-
 class ClipSource:
     """Clips played side by side (``spacing`` metres apart along X), resampled to ``fps``; a
     shorter clip holds its last pose. ``overlay`` is one Overlay or a function of the frame index."""
@@ -71,7 +59,7 @@ class ClipSource:
             raise ConfigError("a clip source needs at least one clip")
         self.fps = float(fps or clips[0].fps)
         self.clips = list(clips)
-        self._pos = [resample(np.asarray(c.positions, np.float64), c.fps, self.fps) for c in clips]
+        self._pos = [resample_positions(np.asarray(c.positions, np.float64), c.fps, self.fps) for c in clips]
         n = max(p.shape[0] for p in self._pos)
         self.num_frames: int | None = n if max_frames is None else min(n, max_frames)
         self._offsets = side_offsets(len(clips), spacing) if len(clips) > 1 else np.zeros((1, 3), np.float32)
