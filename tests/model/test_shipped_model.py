@@ -148,9 +148,10 @@ def test_ablation_checkpoints_differ_from_the_shipped_one_by_their_change_only(s
 
     root = WEIGHTS_DIR / folder
     assert sorted(p.name for p in root.iterdir() if p.is_dir()) == sorted(changes)
-    shipped = stylizer.model.cfg
+    # the ablations and sweeps are the paper's design (MPSM only, model/weights/paper-design) with one change each
+    reference = read_checkpoint(WEIGHTS_DIR / "paper-design" / "style.safetensors")
     for name, expected in changes.items():
         ck = read_checkpoint(root / name / "style.safetensors")
-        assert [d for d in diff(shipped, ck.config) if not d.startswith("name:")] == expected, name
-        assert ck.extra.get("steps") == read_checkpoint(WEIGHTS_DIR / "style.safetensors").extra.get("steps"), name
+        assert [d for d in diff(reference.config, ck.config) if not d.startswith("name:")] == expected, name
+        assert ck.extra.get("steps") == reference.extra.get("steps"), name
         assert Stylizer.load(root / name).presets.keys() == stylizer.presets.keys(), name
