@@ -14,6 +14,9 @@ trained weights exist: the same compute as the trained one):
    send time of the window that completed it; the run also checks that no frame was dropped or reordered;
 4. chunk vs stream mode on the same input: latency by construction and the stream output's distance
    from the chunk output (mean per-joint position error) and its jitter (mean joint acceleration).
+
+``run_soak`` (``morphostyle bench --soak``) is a long run instead: many streams at their native rate,
+reporting lost and reordered frames, errors, and resident memory after warm-up and at the end.
 """
 
 from __future__ import annotations
@@ -269,6 +272,104 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str) -> None:
     note = f"{n} streams x {secs:g} s at 30 fps; no drop/reorder: {ok} (naive {nok}); sender lag {behind:.2f} s"
     report.add(f"end-to-end latency p50, {mode} mode", o50 * 1e3, n50 * 1e3, "ms", note)
     report.add(f"end-to-end latency p99, {mode} mode", o99 * 1e3, n99 * 1e3, "ms", "")
+
+
+def rss_mib(pid: int | str = "self") -> float:
+    """Resident memory of a process (``/proc/<pid>/status`` VmRSS), MiB; NaN where there is no /proc."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def run_soak(streams: int = 100, seconds: float = 120.0, warm_s: float = 20.0, clients: int = 10,
+             window: int = 10, device: str = "cpu") -> dict:
+    """A soak run: ``streams`` chunk-mode streams of a 20 fps walk at their native rate for ``seconds``,
+    over ``clients`` connections to a worker in this process (its limits raised to hold them all). The
+    report: frames sent and received, frames lost (expected but never received) and reordered (a frame
+    index not one more than the last), errors by code, and this process's RSS (worker and clients) after
+    ``warm_s``, at the end and every 10 s."""
+    from morphostyle.protocol.client import Client
+    from morphostyle.protocol.limits import Limits
+    from morphostyle.runtime.config import WorkerConfig
+    from morphostyle.runtime.log import JsonLog
+    from morphostyle.runtime.synth import synthetic_walk
+    from morphostyle.runtime.worker import Worker
+
+    st = _stylizer(device)
+    per = -(-streams // clients)
+    limits = Limits(max_open_streams=max(64, streams + 8), max_streams_per_client=max(16, per))  # + reserve_streams
+    cfg = WorkerConfig(bind="tcp://127.0.0.1:0", pub=None, limits=limits, max_pending_windows=max(4096, 64 * streams))
+    w = Worker(st, cfg, log=JsonLog(stream=None)).run_in_thread()
+    fps = 20.0
+    frames = int(seconds * fps)
+    walk = synthetic_walk(frames + window, fps=fps)
+    conns = [Client(w.endpoint, timeout=120, name=f"soak-{k}") for k in range(clients)]
+    sids = [f"s{i}" for i in range(streams)]
+    owner = {sid: conns[i % clients] for i, sid in enumerate(sids)}
+    for sid in sids:
+        owner[sid].open_stream(sid, fps=fps, style="proud", target="tall")
+    last = {sid: -1 for sid in sids}
+    got = dict.fromkeys(sids, 0)
+    reordered = 0
+    errors: dict[str, int] = {}
+    closed: set[str] = set()
+
+    def take(msg: m.Message) -> None:
+        nonlocal reordered
+        if isinstance(msg, m.Frames):
+            for f in msg.frame_index:
+                reordered += int(f) != last[msg.stream] + 1
+                last[msg.stream] = max(last[msg.stream], int(f))
+            got[msg.stream] += len(msg.frame_index)
+        elif isinstance(msg, m.Error):
+            errors[msg.code] = errors.get(msg.code, 0) + 1
+        elif isinstance(msg, m.Closed):
+            closed.add(msg.stream)
+
+    def drain(timeout: float = 0.0) -> None:
+        for c in conns:
+            while (msg := c.recv(timeout)) is not None:
+                take(msg)
+
+    t0 = time.monotonic()
+    rss_warm = None
+    trace: list[float] = []  # RSS every 10 s
+    sent = 0
+    for i in range(0, frames, window):
+        delay = t0 + (i + window) / fps - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        for sid in sids:
+            owner[sid].send_window(sid, positions=walk[i : i + window])
+        sent += window
+        drain()
+        if rss_warm is None and time.monotonic() - t0 >= warm_s:
+            rss_warm = rss_mib()
+        if time.monotonic() - t0 >= 10.0 * (len(trace) + 1):
+            trace.append(round(rss_mib(), 1))
+    behind = time.monotonic() - (t0 + frames / fps)
+    rss_end = rss_mib()
+    for sid in sids:
+        owner[sid].close_stream(sid)
+    deadline = time.monotonic() + 120
+    while len(closed) < streams and time.monotonic() < deadline:
+        drain(0.05)
+    wall = time.monotonic() - t0
+    for c in conns:
+        c.close()
+    w.stop()
+    w.join()
+    lost = sum(max(sent - got[sid], 0) for sid in sids)
+    return {"streams": streams, "clients": clients, "seconds": seconds, "frames_sent": sent * streams,
+            "frames_received": sum(got.values()), "frames_lost": lost, "frames_reordered": reordered,
+            "errors": errors, "closed": len(closed), "sender_lag_s": round(behind, 2), "wall_s": round(wall, 1),
+            "rss_warm_mib": round(rss_warm if rss_warm is not None else rss_end, 1), "rss_end_mib": round(rss_end, 1),
+            "rss_every_10s_mib": trace, "ok": lost == 0 and reordered == 0 and not errors and len(closed) == streams}
 
 
 def run_bench(cfg: BenchConfig = BenchConfig()) -> BenchReport:

@@ -118,8 +118,12 @@ def cmd_vmc(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from morphostyle.runtime.bench import BenchConfig, run_bench
+    from morphostyle.runtime.bench import BenchConfig, run_bench, run_soak
 
+    if args.soak:
+        soak = run_soak(streams=args.streams, seconds=args.seconds, device=args.device)
+        print(json.dumps(soak))
+        return 0 if soak["ok"] else 1
     report = run_bench(BenchConfig(seconds=args.seconds, streams=args.streams, quick=args.quick,
                                    device=args.device))
     print(report.table())
@@ -216,6 +220,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--quick", action="store_true", help="a short run (tests)")
     p.add_argument("--json", default=None, help="also write the rows here")
+    p.add_argument("--soak", action="store_true",
+                   help="a soak run instead: --streams streams for --seconds; lost/reordered frames, RSS")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("fuzz", help="malformed messages at a worker beside a healthy stream")
