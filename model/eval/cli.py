@@ -111,6 +111,7 @@ def _run(args: argparse.Namespace) -> int:
 
         args.weights = str(WEIGHTS_DIR)
     st = Stylizer.untrained(config=sconf) if args.untrained else Stylizer.load(args.weights, sconf)
+    cfg = replace(cfg, alpha=st.default_alpha)  # the main row runs at the strength a user gets by default
     results = run_evaluation(st, cfg, args.weights, args.untrained)
     results["checkpoint"] = {"id": st.checkpoint_id, "style": {}}
     if not args.untrained:

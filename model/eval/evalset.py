@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from morphostyle.canonical import CHUNK
+from morphostyle.canonical import ALPHA_DEFAULT, CHUNK
 from morphostyle.errors import DataError
 from morphostyle.motion.data.labels import CONTENTS, STYLES
 from morphostyle.paths import cache_dir, checkout
@@ -35,7 +35,7 @@ class EvalConfig:
     set_path: str = str(EVAL_SET)
     cache: str = str(cache_dir("clips"))
     pairs: str = str(cache_dir("pairs"))
-    alpha: float = 0.5  # MorphoStyle's main row: the shipped inference default
+    alpha: float = ALPHA_DEFAULT  # MorphoStyle's main row (the eval command sets the checkpoint's default)
     alphas: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0, 1.5)
     n_triplets: int = 0  # 0 = every triplet of the set
     n_swap: int = 60  # triplets of the beta-swap subset (run on SWAP_BODIES)
