@@ -64,14 +64,15 @@ def cmd_stream(args: argparse.Namespace) -> int:
 
     cfg = PlayConfig(endpoint=args.connect, style=args.style, body=args.body, alpha=args.alpha,
                      caption=args.caption, mode=args.mode, hop=args.hop, lookahead=args.lookahead,
-                     window=args.window, rate=args.rate, source=args.source, stream=args.stream_id)
+                     window=args.window, rate=args.rate, source=args.source, stream=args.stream_id,
+                     fps=args.fps, rest=args.rest, names=args.names)
     report = play(args.input, args.output, cfg)
     print(json.dumps({"output": args.output, **{k: round(v, 4) for k, v in report.items()}}))
     return 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from morphostyle.runtime.export import collect, frames_from_session, salvage_session, write_outputs
+    from morphostyle.runtime.export import collect, frames_from_session, salvage_session, stream_fps, write_outputs
 
     salvage = records = None
     if args.salvage:
@@ -80,7 +81,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     sid, frames = frames_from_session(args.session, args.stream, records=records)
     gaps: list[tuple[int, int]] | None = [] if args.salvage else None
     data = collect(frames, gaps)
-    write_outputs(data, args.output)
+    fps = args.fps if args.fps is not None else stream_fps(args.session, sid, records)  # the source's rate
+    write_outputs(data, args.output, fps, args.rest, args.names)
     out = {"stream": sid, "frames": int(len(data["frame_index"])), "output": args.output}
     if salvage is not None:
         out["salvage"] = {**salvage.as_dict(), "frame_gaps": gaps}
@@ -142,6 +144,8 @@ def cmd_fuzz(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from morphostyle.motion.output import add_output_options
+
     p = sub.add_parser("serve", help="run the streaming worker (ROUTER + PUB on 127.0.0.1)")
     p.add_argument("--bind", default="tcp://127.0.0.1:5555", help="ROUTER endpoint (clients connect a DEALER)")
     p.add_argument("--pub", default="tcp://127.0.0.1:5556", help="PUB endpoint (frames of every stream)")
@@ -178,6 +182,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--source", choices=("declared", "canonical"), default="declared")
     p.add_argument("--stream-id", default="play-1")
     p.add_argument("--connect", default="tcp://127.0.0.1:5555")
+    add_output_options(p)
     p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("vmc", help="bridge a stream's frames to VMC (OSC over UDP, Unity bones)")
@@ -212,6 +217,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stream", default=None)
     p.add_argument("--salvage", action="store_true",
                    help="a damaged session: keep every readable record, say what was dropped")
+    add_output_options(p, fps_default="the recorded stream's source rate")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="latency and throughput of the worker beside a naive baseline")

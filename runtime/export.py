@@ -22,9 +22,10 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
+from morphostyle.canonical import FPS
 from morphostyle.errors import DataError
-from morphostyle.motion.bvh import BVH, write_bvh
 from morphostyle.motion.kinematics import forward_kinematics
+from morphostyle.motion.output import write_motion
 from morphostyle.motion.rotations import qinv, qrot
 from morphostyle.motion.skeleton import JOINT_NAMES, PARENTS, Skeleton
 from morphostyle.protocol import messages as m
@@ -68,15 +69,31 @@ def rest_offsets(positions: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     return off
 
 
-def write_outputs(data: dict[str, np.ndarray], path: str | os.PathLike, fps: float = 20.0) -> Path:
-    """Write collected frames as .bvh (any other suffix: .npz with every array and the offsets)."""
-    path = Path(path)
+def write_outputs(data: dict[str, np.ndarray], path: str | os.PathLike, fps: float | None = None,
+                  rest: str = "tpose", names: str = "mixamo") -> Path:
+    """Write collected frames (20 fps) through the one motion writer (``motion.output``): .bvh or .npz, at
+    ``fps`` (None: 20) with the chosen BVH rest pose and joint names; the .npz has the one schema."""
     off = rest_offsets(data["positions"], data["rotations"])
-    if path.suffix.lower() == ".bvh":
-        bvh = BVH.from_skeleton(Skeleton(JOINT_NAMES, PARENTS, off), data["rotations"], data["root"], fps=fps)
-        return write_bvh(path, bvh)
-    np.savez(path, offsets=off, fps=np.float32(fps), joint_names=np.array(JOINT_NAMES), **data)
-    return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+    extra = {k: data[k] for k in ("frame_index", "source_frame") if k in data}
+    out, _, _ = write_motion(path, Skeleton(JOINT_NAMES, PARENTS, off), data["rotations"].astype(np.float64),
+                             data["root"].astype(np.float64), FPS, fps, rest, names, extra=extra)
+    return out
+
+
+def stream_fps(path: str | os.PathLike, stream: str, records: list[Record] | None = None) -> float | None:
+    """The source frame rate the recorded stream was opened with (its ``open_stream``), or None."""
+    if records is None:
+        _, records, _ = read_session(path)
+    for rec in records:
+        if rec.direction != "in":
+            continue
+        try:
+            msg = decode(rec.frames, LIMIT_CEILINGS)
+        except ProtocolError:
+            continue
+        if isinstance(msg, m.OpenStream) and msg.stream == stream:
+            return float(msg.fps)
+    return None
 
 
 @dataclass

@@ -36,6 +36,9 @@ class PlayConfig:
     source: str = "declared"  # declared (the BVH's rig, mapped by the worker) | canonical (converted here)
     stream: str = "play-1"  # stream id
     timeout: float = 60.0  # seconds to wait for the last frames
+    fps: float | None = None  # output frame rate (None: the source's)
+    rest: str = "tpose"  # BVH rest pose: tpose | canonical
+    names: str = "mixamo"  # BVH joint names: mixamo | unity | smpl
 
 
 def source_of(path: str, how: str) -> tuple[m.Source, np.ndarray, float]:
@@ -78,7 +81,7 @@ def play(path: str, out: str, cfg: PlayConfig = PlayConfig()) -> dict[str, float
         c.close_stream(cfg.stream)
         got = list(c.frames(cfg.stream, timeout=cfg.timeout))
     data = collect(got)
-    write_outputs(data, out)
+    write_outputs(data, out, cfg.fps if cfg.fps is not None else fps, cfg.rest, cfg.names)  # the source's rate
     lat = [f.timings["send"] - f.timings["recv"] for f in got]
     return {"source_frames": float(len(pos)), "frames": float(len(data["frame_index"])),
             "messages": float(len(got)), "wall_s": time.monotonic() - t0, "max_latency_s": float(max(lat))}

@@ -291,7 +291,8 @@ def test_record_then_replay_verify_a_multi_stream_session_and_export(st, walk, t
     args = parser.parse_args(["export", str(path), "-o", str(out), "--stream", "r1"])
     assert args.func(args) == 0
     bvh = read_bvh(str(out))
-    assert bvh.num_frames == 300 and bvh.num_joints == 22
+    # 300 output frames at 20 fps, written at the stream's 30 fps source rate: the same 15 s within a frame
+    assert abs(bvh.num_frames - 450) <= 1 and abs(bvh.frame_time - 1 / 30) < 1e-6 and bvh.num_joints == 22
 
 
 def test_engine_reference_client_speaks_the_protocol_by_hand(st):
@@ -365,13 +366,13 @@ def test_stream_command_plays_a_real_bvh_and_writes_bvh_and_npz(st, shared_data,
             args = parser.parse_args(["stream", src, "--style", "proud", "--body", "tall", "-o",
                                       str(tmp_path / out), "--rate", "max", "--connect", w.endpoint])
             assert args.func(args) == 0
+    from morphostyle.motion.names import joint_names
+
     bvh = read_bvh(str(tmp_path / "out.bvh"))
-    n = int(272 / 30.00003 * 20) + 1
-    assert bvh.num_frames == n and bvh.num_joints == 22
+    assert abs(bvh.num_frames - 272) <= 1 and bvh.num_joints == 22  # at the source's 30 fps, the same duration
     data = np.load(tmp_path / "out.npz")
-    pos, _ = bvh.global_positions()
-    order = [bvh.names.index(j) for j in data["joint_names"]]
-    assert np.abs(pos[:, order] - data["positions"]).max() < 1e-3  # the BVH plays the streamed positions
+    pos, _ = bvh.reordered(joint_names("mixamo")).global_positions()  # Mixamo names, T-pose rest by default
+    assert np.abs(pos - data["joints"]).max() < 1e-3  # the BVH plays the streamed positions
 
 
 def test_asyncio_client(st, walk):
