@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from morphostyle.errors import DataError
 from morphostyle.model.checkpoint import WEIGHTS_DIR
 from morphostyle.motion.body.presets import BETA_DIM, NEUTRAL_BETA, BetaSampler, age_to_years, years_to_age
 from morphostyle.motion.body.shape_model import MEASUREMENT_NAMES
@@ -222,6 +223,11 @@ _HEAD: list[ShapeHead] = []
 def load_head(path: Path = WEIGHTS) -> ShapeHead:
     if not _HEAD:
         from safetensors import safe_open
+
+        if not Path(path).is_file():
+            raise DataError(f"the text-to-shape weights are missing: {path}",
+                            "reinstall MorphoStyle (they ship in the package) or train them: "
+                            "python -m morphostyle.model.text2shape --train")
         from safetensors.torch import load_file
 
         with safe_open(str(path), framework="pt") as f:

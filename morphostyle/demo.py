@@ -1,7 +1,8 @@
 """``morphostyle demo``: the live demo, from a fresh machine, in one command.
 
 It loads the shipped model (``model/weights/``; when the trained checkpoints are not all there it
-says so and runs the untrained model of the same size, whose output is not stylised), starts a
+stops with an error that says which are missing; ``--untrained`` runs the untrained model of the same
+size, labelled as such, whose output is not stylised), starts a
 worker in a thread on free loopback ports (``tcp://127.0.0.1:0``, ROUTER and PUB), and streams the
 procedural performer (``viewer/procedural.py``; or ``--bvh``) through it as canonical 20 fps
 positions with the style, body and alpha asked for, in stream mode (hop 10, lookahead 10: 1 s of
@@ -20,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,21 +82,24 @@ def default_output() -> Path:
 
 
 def load_stylizer(untrained: bool, device: str):
-    """(Stylizer, description): the trained weights when all are there, else the untrained model (said)."""
+    """(Stylizer, description): the trained weights; the untrained model only when asked for (``--untrained``).
+
+    Missing weights are an error that says what is missing: the demo never passes the untrained model off
+    as the product."""
     from morphostyle.model.checkpoint import WEIGHTS_DIR
     from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
 
     cfg = StylizerConfig(device=device)
-    if not untrained:
-        try:
-            st = Stylizer.load(config=cfg)
-            return st, f"trained model {st.checkpoint_id} ({WEIGHTS_DIR})"
-        except DataError as err:
-            print(f"demo: NOTE: {err}.\n"
-                  "demo: NOTE: running the UNTRAINED model instead: the pipeline is real, the output is not "
-                  "stylised motion (train with 'morphostyle train backbone|aux|style').", file=sys.stderr)
-    st = Stylizer.untrained(config=cfg)
-    return st, f"untrained model {st.checkpoint_id}"
+    if untrained:
+        st = Stylizer.untrained(config=cfg)
+        return st, f"UNTRAINED model {st.checkpoint_id} (--untrained: the pipeline is real, the motion is not stylised)"
+    try:
+        st = Stylizer.load(config=cfg)
+    except DataError as err:
+        raise DataError(f"the demo needs the trained model: {str(err).splitlines()[0]}",
+                        "reinstall MorphoStyle (the weights ship in the package), or pass --untrained to see the "
+                        "pipeline run on the untrained model") from None
+    return st, f"trained model {st.checkpoint_id} ({WEIGHTS_DIR})"
 
 
 def _check(args: argparse.Namespace, stylizer) -> None:
