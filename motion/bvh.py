@@ -31,6 +31,9 @@ every leaf; :meth:`BVH.from_skeleton` builds a writable :class:`BVH` from a
 skeleton with a chosen rest pose (``"canonical"`` or the anatomical ``"tpose"`` of
 ``motion/rest_pose.py``) and joint name set (``"smpl"``, ``"mixamo"``, ``"unity"``, see
 ``motion/names.py``); the same world joint positions come out of either.
+
+Size: one format, read and written, in one module (about 850 lines): the reader's diagnostics, the
+size caps, the writer and the rest-pose/name options share the channel and unit conventions stated here.
 """
 
 from __future__ import annotations

@@ -9,6 +9,9 @@ the same over ``zmq.asyncio`` (``await AsyncClient.connect(endpoint)``). Both sh
 message building, reply matching and the sorting of a stream's messages, so the two differ only in
 how they wait on the socket. Every message is built and checked by ``protocol.messages`` and goes
 through ``protocol.codec``; nothing here parses bytes.
+
+Size: the blocking and the asyncio client over one ``ClientCore`` (about 550 lines): splitting them
+would put the shared request/reply rules in a third module every reader has to open too.
 """
 
 from __future__ import annotations

@@ -10,6 +10,9 @@ array buffers (``to_wire_content``), and to rebuild it from decoded content whil
 base of every message: the header fields and the stream-id rule. Every violation raises
 ``ProtocolError`` with its error code. Arrays are contiguous, little-endian, read-only numpy views.
 The message catalogue built on this is ``protocol/messages.py``.
+
+Size: every field-spec kind with its encode, decode and validation (about 560 lines), kept together so
+that the wire's value rules are read in one place.
 """
 
 from __future__ import annotations

@@ -14,6 +14,10 @@ silent for ``idle_factor * heartbeat_s`` lose their streams (``closed``, reason 
 (also SIGINT/SIGTERM in ``morphostyle serve``) ends the loop; frames already computed are sent,
 every open stream gets ``closed`` (reason ``shutdown``) and sockets close with a bounded linger.
 The clock is injected (``runtime/clock.py``) so that tests of timing are exact.
+
+Size: the event loop and its handler table (about 700 lines) are one class whose handlers share the
+connection and stream tables; the policies it applies live in their own modules (``fairness``,
+``liveness``, ``offload``, ``auth``, ``rigcheck``, ``pipeline``).
 """
 
 from __future__ import annotations
