@@ -27,6 +27,7 @@ import numpy as np
 import zmq
 import zmq.asyncio
 
+from morphostyle.canonical import FPS
 from morphostyle.errors import MorphoStyleError
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.codec import Sequencer, decode, encode
@@ -108,7 +109,7 @@ class ClientCore:
     def hello_msg(self) -> m.Hello:
         return m.Hello(client=self.name, msg_id=self.msg_id())
 
-    def open_msg(self, stream: str, *, source: m.Source | None = None, fps: float = 20.0,
+    def open_msg(self, stream: str, *, source: m.Source | None = None, fps: float = FPS,
                  target: Any = "neutral", style: Any = "proud", alpha: float = 0.5, caption: str | None = None,
                  mode: str = "chunk", hop: int | None = None, lookahead: int | None = None) -> m.OpenStream:
         self.next_frame[stream] = 0

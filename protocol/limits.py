@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, fields, is_dataclass
 from typing import Any
 
+from morphostyle.canonical import ALPHA_MAX
 from morphostyle.errors import ConfigError
 
 # The largest value a worker may configure for each limit.
@@ -99,7 +100,7 @@ VALUE_RANGES: dict[str, tuple[float, float]] = {
     "open_stream.fps": (MIN_FPS, MAX_FPS),  # source frame rate
     "Style.fps": (1e-6, MAX_FPS),  # reference positions; a slow one is refused by its resampled length
     "Source.scale": (1e-4, 1000.0),  # metres per source unit
-    "*.alpha": (0.0, 2.0),  # stylization strength (morphostyle.canonical.ALPHA_MAX)
+    "*.alpha": (0.0, ALPHA_MAX),  # stylization strength
     "*.hop": (1, 196),  # stream mode: new frames per step
     "*.lookahead": (0, 195),  # stream mode: future frames
     "*.crossfade": (0, 196),  # frames of a set_* crossfade

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from morphostyle.canonical import CHUNK
 from morphostyle.errors import ConfigError
 from morphostyle.protocol.limits import Limits
 
@@ -67,7 +68,7 @@ class WorkerConfig:
             raise ConfigError("max_batch >= 1, max_queue_frames >= 196 and max_pending_windows >= 1 are needed")
         if not 0 < self.heartbeat_s <= 3600 or self.idle_factor < 1:
             raise ConfigError("heartbeat_s must be in (0, 3600] and idle_factor >= 1")
-        if not 0 <= self.default_crossfade <= 196 or self.past_context < 0:
+        if not 0 <= self.default_crossfade <= CHUNK or self.past_context < 0:
             raise ConfigError("default_crossfade must be in [0, 196] and past_context >= 0")
         if self.max_pending_windows_per_conn < 1 or self.max_connections < 1 or self.pub_hwm_frames < 1:
             raise ConfigError("max_pending_windows_per_conn, max_connections and pub_hwm_frames must be >= 1")

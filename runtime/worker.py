@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import zmq
 
-from morphostyle.canonical import BETA_DIM
+from morphostyle.canonical import BETA_DIM, FPS
 from morphostyle.model.infer.stylizer import Stylizer
 from morphostyle.model.infer.windows import FinishConfig
 from morphostyle.motion.rigs import BUILTIN_RIGS
@@ -445,7 +445,7 @@ class Worker:
             version=version, server=self.config.server_name, protocol=version,
             checkpoint=self.stylizer.checkpoint_id, limits=self.config.limits, capabilities=tuple(caps),
             style_presets=self.stylizer.style_presets, body_presets=self.stylizer.body_presets, rigs=BUILTIN_RIGS,
-            rig_joints={r: rig_joint_names(r) for r in BUILTIN_RIGS}, beta_dim=BETA_DIM, chunk_frames=CHUNK, fps=20.0,
+            rig_joints={r: rig_joint_names(r) for r in BUILTIN_RIGS}, beta_dim=BETA_DIM, chunk_frames=CHUNK, fps=FPS,
             heartbeat_s=self.config.heartbeat_s, pub_endpoint=self.pub_endpoint,
             reply_to=msg.msg_id))
         self.log.info("hello", client=msg.client, protocol=version)
@@ -475,7 +475,7 @@ class Worker:
             self.gate.topics.add(s.topic)
         conn.streams.add(msg.stream)
         self._both(s, m.StreamOpened(stream=msg.stream, style_id=style.style_id, body_id=body_id, mode=msg.mode,
-                                     chunk_frames=CHUNK, fps=20.0, latency_frames=pipe.latency_frames,
+                                     chunk_frames=CHUNK, fps=FPS, latency_frames=pipe.latency_frames,
                                      hop=msg.hop, lookahead=msg.lookahead, reply_to=msg.msg_id,
                                      rest_offsets=body_rest(body), parents=m.C.PARENTS,
                                      pub_topic=None if s.topic is None else s.topic[:-1].decode()))

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from morphostyle.canonical import CHUNK
 from morphostyle.errors import ConfigError, MorphoStyleError
 from morphostyle.viewer.live import LiveConfig, PubSource, StreamController
 from morphostyle.viewer.poses import bvh_poses, performer_poses
@@ -290,8 +291,8 @@ def check_live_options(args: argparse.Namespace) -> None:
         raise ConfigError(f"--bvh {args.bvh}: no such file")
     if not 0.0 <= args.speed <= 2.5:
         raise ConfigError(f"--speed must be in [0, 2.5] m/s, got {args.speed}")
-    if args.mode == "stream" and not (1 <= args.hop and 0 <= args.lookahead and args.hop + args.lookahead <= 196):
-        raise ConfigError("--hop >= 1, --lookahead >= 0 and hop + lookahead <= 196 are needed")
+    if args.mode == "stream" and not (1 <= args.hop and 0 <= args.lookahead and args.hop + args.lookahead <= CHUNK):
+        raise ConfigError(f"--hop >= 1, --lookahead >= 0 and hop + lookahead <= {CHUNK} are needed")
     if getattr(args, "seconds", None) is not None and args.seconds <= 0:
         raise ConfigError(f"--seconds must be positive, got {args.seconds}")
 

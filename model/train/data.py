@@ -36,11 +36,12 @@ from pathlib import Path
 
 import numpy as np
 
+from morphostyle.canonical import CHUNK
 from morphostyle.errors import DataError
 from morphostyle.motion.data.dataset import ClipCache
 
 POOL_VERSION = 1
-EVAL_WINDOW = 196
+EVAL_WINDOW = CHUNK  # evaluation window rows (the paper's T)
 
 
 def stable_hash(text: str) -> int:
