@@ -20,7 +20,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-PART_CHOICES = ("backbone", "aux", "sra", "bvh")  # = parts.PARTS, spelled here so that --help imports no torch
+PART_CHOICES = ("backbone", "aux", "sra", "bvh", "general")  # = parts.PARTS (--help imports no torch)
 PART_ONLY = ("split", "alphas", "out", "data")  # options that only --parts reads
 REPORT_ONLY = ("report", "draw_set", "quick", "untrained", "ablation", "ablations", "references", "label_map",
                "set", "lco_steps", "judge_cache")  # options that --parts does not read
@@ -185,8 +185,9 @@ def register(sub) -> None:
     g.add_argument("--parts", nargs="*", choices=PART_CHOICES, metavar="PART",
                    help="run these checks instead of the report: backbone (reconstruction, bones, codebook), aux "
                         "(alignment and classifier accuracies), sra (classifier B's requested-style rate and "
-                        "content accuracy per alpha), bvh (a stylised test walk written as BVH and read back); "
-                        "none named = all four")
+                        "content accuracy per alpha), bvh (a stylised test walk written as BVH and read back), "
+                        "general (CMU contents with every preset; nearest preset of test references per dataset); "
+                        "none named = all five")
     g.add_argument("--split", choices=("train", "val", "test"),
                    help="split of the backbone/aux/sra parts (default test; val compares runs, keeping test for "
                         "the report)")

@@ -43,7 +43,7 @@ from morphostyle.model.train.data import EVAL_WINDOW, PairPool, WindowData, capt
 from morphostyle.motion.data.dataset import ClipCache
 from morphostyle.motion.data.labels import STYLES
 
-PARTS = ("backbone", "aux", "sra", "bvh")
+PARTS = ("backbone", "aux", "sra", "bvh", "general")
 BVH_BODIES = ("child", "tall")
 
 
@@ -124,6 +124,46 @@ def report_sra(weights: Path, data: WindowData, alphas: tuple[float, ...] = (0.0
     return out
 
 
+def report_general(weights: Path, cache: ClipCache, alpha: float | None = None, batch: int = 64) -> dict:
+    """Beyond the training performers: (1) every CMU clip (other performers, another rig) stylised with every
+    preset on the neutral body at the shipped default alpha, classifier B's requested-style rate; (2) the style
+    codes of the labelled test references (no caption) against the presets: the nearest preset (cosine) is the
+    reference's own style how often, per dataset (Bandai 1 and 2 were performed by different people)."""
+    st = Stylizer.load(weights)
+    clf_b, _ = load_module(Stylizer.resolve_checkpoint(weights, "style_classifier_b.safetensors"), "style_classifier_b")
+    a = st.default_alpha if alpha is None else float(alpha)
+    beta = st.body("neutral").beta
+    names = [n for n in STYLES if n in st.presets]
+    items = [(c["clip_id"], y) for c in cache.clips if c["dataset"] == "cmu" for y in names]
+    hits, per_style = 0, {n: [0, 0] for n in names}
+    for k in range(0, len(items), batch):
+        chunk = items[k : k + batch]
+        wins = [cache.load(cid)["features"][:EVAL_WINDOW] for cid, _ in chunk]
+        outs = st.stylize_windows(wins, [st.presets[y] for _, y in chunk], [beta] * len(chunk), [a] * len(chunk))
+        for (_, y), o in zip(chunk, outs, strict=True):
+            n = max(4, len(o) - len(o) % 4)
+            ok = STYLES[int(clf_b(st.normalize(o[:n])[None]).argmax(1))] == y
+            hits += ok
+            per_style[y][0] += ok
+            per_style[y][1] += 1
+    presets = torch.stack([st.presets[n] for n in names])  # (P, S)
+    presets = presets / presets.norm(dim=1, keepdim=True)
+    nearest: dict[str, list[int]] = {}
+    for c in cache.split("test"):
+        if not c.get("style") or c["style"] not in names:
+            continue
+        code = st.style_code(cache.load(c["clip_id"])["features"][:EVAL_WINDOW])  # (S,)
+        pick = names[int((presets @ (code / code.norm())).argmax())]
+        nearest.setdefault(c["dataset"], [0, 0])
+        nearest[c["dataset"]][0] += pick == c["style"]
+        nearest[c["dataset"]][1] += 1
+    return {"alpha": a, "cmu_pairs": len(items), "cmu_sra_requested": hits / max(len(items), 1),
+            "cmu_sra_per_style": {k: v[0] / max(v[1], 1) for k, v in per_style.items()},
+            "nearest_preset_accuracy": {d: v[0] / max(v[1], 1) for d, v in sorted(nearest.items())},
+            "nearest_preset_references": {d: v[1] for d, v in sorted(nearest.items())},
+            "chance": 1 / len(names)}
+
+
 def find_walk(cache: ClipCache) -> dict:
     """A Bandai test walk (neutral-style if there is one)."""
     walks = [c for c in cache.split("test") if c["dataset"].startswith("bandai") and c["content"] == "walk"]
@@ -182,6 +222,8 @@ def run_parts(parts: list[str], weights: Path, cache: ClipCache, pool: PairPool,
             r = report_aux(weights, data)
         elif part == "sra":
             r = report_sra(weights, data, tuple(alphas))
+        elif part == "general":
+            r = report_general(weights, cache)
         else:
             r = report_bvh(weights, cache, out / "bvh", data_root)
         r["seconds"] = round(time.perf_counter() - t0, 1)
