@@ -19,7 +19,7 @@ def curves(run: Path) -> dict:
     rows = []
     for d in sorted(run.glob("val-*")):
         f = d / "report.json"
-        if not f.is_file():
+        if not f.is_file() or not d.name.split("-", 1)[1].isdigit():  # val-STEP only (not e.g. val-final-alphas)
             continue
         sra = json.loads(f.read_text()).get("sra", {})
         step = int(d.name.split("-", 1)[1])
