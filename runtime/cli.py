@@ -81,7 +81,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     sid, frames = frames_from_session(args.session, args.stream, records=records)
     gaps: list[tuple[int, int]] | None = [] if args.salvage else None
     data = collect(frames, gaps)
-    fps = args.fps if args.fps is not None else stream_fps(args.session, sid, records)  # the source's rate
+    # the source's rate by default; a salvaged stream with gaps stays at the model's 20 fps (no slerp across a gap)
+    fps = args.fps if args.fps is not None else (None if gaps else stream_fps(args.session, sid, records))
     write_outputs(data, args.output, fps, args.rest, args.names)
     out = {"stream": sid, "frames": int(len(data["frame_index"])), "output": args.output}
     if salvage is not None:

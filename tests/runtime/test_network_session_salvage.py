@@ -126,6 +126,6 @@ def test_a_damaged_session_is_refused_naming_the_byte_and_salvaged(session, tmp_
     assert res["salvage"]["records"] == len(records) - 2
     assert res["salvage"]["frame_gaps"] == [[int(lost_frames.frame_index[0]), int(lost_frames.frame_index[-1]) + 1]]
     assert {d["offset"] for d in res["salvage"]["dropped"]} == {o for o, _ in expected}
-    assert np.load(out)["positions"].shape[0] == res["frames"]
+    assert np.load(out)["joints"].shape[0] == res["frames"]  # the one .npz schema (motion/output.py)
     clean = export([str(session), "-o", str(tmp_path / "clean.npz"), "--salvage"], capsys)
     assert clean["salvage"]["dropped"] == [] and clean["frames"] == n_all
