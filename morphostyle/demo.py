@@ -34,7 +34,7 @@ class DemoConfig:
 
     style: str = "elderly"
     body: str = "child"
-    alpha: float = 0.8
+    alpha: float | None = None  # None: the shipped model's default strength (its checkpoint's alpha_default)
     seconds: float = 8.0  # headless clip length
     width: int = 640  # headless clip size
     height: int = 360
@@ -135,6 +135,8 @@ def _demo(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
     stylizer, what = load_stylizer(args.untrained, args.device)
+    if args.alpha is None:
+        args.alpha = stylizer.default_alpha
     _check(args, stylizer)
 
     from morphostyle.runtime.config import WorkerConfig

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from morphostyle.canonical import CHUNK
+from morphostyle.canonical import ALPHA_MAX, CHUNK
 from morphostyle.errors import ConfigError, MorphoStyleError
 from morphostyle.viewer.live import LiveConfig, PubSource, StreamController
 from morphostyle.viewer.poses import bvh_poses, performer_poses
@@ -267,12 +267,13 @@ def _bounded(source: PubSource, max_wait: float):
 
 
 def add_live_options(p: argparse.ArgumentParser, *, style: str = "elderly", body: str = "child",
-                     alpha: float = 0.8) -> None:
+                     alpha: float | None = 0.8) -> None:
     """Options shared by ``view --control`` and ``demo``."""
     p.add_argument("--style", default=style, help=f"style preset (default {style})")
     p.add_argument("--body", default=body,
                    help=f"body preset, or a description in quotes (default {body}; 'morphostyle body presets')")
-    p.add_argument("--alpha", type=float, default=alpha, help=f"stylisation strength 0..2 (default {alpha})")
+    shown = "the model's own" if alpha is None else f"{alpha}"
+    p.add_argument("--alpha", type=float, default=alpha, help=f"stylisation strength 0..2 (default {shown})")
     p.add_argument("--bvh", default=None, help="stream this motion file (.bvh, archive.zip::member.bvh, .npz) "
                    "instead of the procedural performer")
     p.add_argument("--seed", type=int, default=0, help="procedural performer seed (default 0)")
@@ -285,8 +286,8 @@ def add_live_options(p: argparse.ArgumentParser, *, style: str = "elderly", body
 
 
 def check_live_options(args: argparse.Namespace) -> None:
-    if not 0.0 <= args.alpha <= 2.0:
-        raise ConfigError(f"--alpha must be in [0, 2], got {args.alpha}")
+    if args.alpha is not None and not 0.0 <= args.alpha <= ALPHA_MAX:
+        raise ConfigError(f"--alpha must be in [0, {ALPHA_MAX:g}], got {args.alpha}")
     if args.bvh is not None and not Path(args.bvh.split("::", 1)[0]).exists():
         raise ConfigError(f"--bvh {args.bvh}: no such file")
     if not 0.0 <= args.speed <= 2.5:
