@@ -29,3 +29,15 @@ def hml_sample(shared_data: Path) -> Path:
     if not (sample / "new_joint_vecs" / "012314.npy").is_file():
         pytest.skip(f"HumanML3D conformance sample missing under {sample}")
     return sample
+
+
+@pytest.fixture(scope="module")
+def st():
+    """The untrained, seeded ``small`` Stylizer (one per test module; a module that needs the shipped model
+    defines its own ``st``)."""
+    import torch
+
+    from morphostyle.model.infer.stylizer import Stylizer
+
+    torch.set_num_threads(1)
+    return Stylizer.untrained(seed=0)

@@ -12,12 +12,6 @@ from morphostyle.motion.skeleton import bone_lengths_of
 
 
 @pytest.fixture(scope="module")
-def st():
-    torch.set_num_threads(1)
-    return Stylizer.untrained(seed=0)
-
-
-@pytest.fixture(scope="module")
 def walk():
     """A long synthetic walk on the canonical skeleton (400 frames)."""
     from tests_helpers import synthetic_walk

@@ -12,7 +12,6 @@ import time
 
 import numpy as np
 import pytest
-import torch
 import zmq
 
 from morphostyle.errors import ConfigError
@@ -25,14 +24,6 @@ from morphostyle.runtime.auth import make_keys
 from morphostyle.runtime.config import WorkerConfig
 from morphostyle.runtime.log import JsonLog
 from morphostyle.runtime.worker import Worker
-
-
-@pytest.fixture(scope="module")
-def st():
-    from morphostyle.model.infer.stylizer import Stylizer
-
-    torch.set_num_threads(1)
-    return Stylizer.untrained(seed=0)
 
 
 def test_a_worker_refuses_every_interface_without_curve(st, tmp_path):

@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import pytest
-import torch
 import zmq
 
 from morphostyle.protocol import messages as m
@@ -20,14 +19,6 @@ from morphostyle.protocol.limits import LIMIT_CEILINGS
 from morphostyle.runtime.config import WorkerConfig
 from morphostyle.runtime.log import JsonLog
 from morphostyle.runtime.worker import Worker
-
-
-@pytest.fixture(scope="module")
-def st():
-    from morphostyle.model.infer.stylizer import Stylizer
-
-    torch.set_num_threads(1)
-    return Stylizer.untrained(seed=0)
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from morphostyle.motion.kinematics import forward_kinematics
 from morphostyle.motion.resample import Resampler
@@ -15,14 +14,6 @@ from morphostyle.runtime.banks import BodyBank, StyleBank
 from morphostyle.runtime.export import rest_offsets
 from morphostyle.runtime.pipeline import CHUNK, Params, StreamPipeline
 from morphostyle.runtime.source import SourceConverter, rig_joint_names
-
-
-@pytest.fixture(scope="module")
-def st():
-    from morphostyle.model.infer.stylizer import Stylizer
-
-    torch.set_num_threads(1)
-    return Stylizer.untrained(seed=0)
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import pytest
-import torch
 from pythonosc.osc_bundle import OscBundle
 
 from morphostyle.errors import ConfigError
@@ -23,14 +22,6 @@ from morphostyle.runtime.log import JsonLog
 from morphostyle.runtime.synth import synthetic_walk
 from morphostyle.runtime.vmc import HUMAN_BONES, VmcBridge, bone_map, frame_bundles
 from morphostyle.runtime.worker import Worker
-
-
-@pytest.fixture(scope="module")
-def st():
-    from morphostyle.model.infer.stylizer import Stylizer
-
-    torch.set_num_threads(1)
-    return Stylizer.untrained(seed=0)
 
 
 def _unmirror_p(p):

@@ -14,7 +14,6 @@ import time
 
 import numpy as np
 import pytest
-import torch
 import zmq
 
 from morphostyle.protocol import messages as m
@@ -29,14 +28,6 @@ from morphostyle.runtime.log import JsonLog
 from morphostyle.runtime.worker import Worker
 
 REPO = __import__("pathlib").Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="module")
-def st():
-    from morphostyle.model.infer.stylizer import Stylizer
-
-    torch.set_num_threads(1)
-    return Stylizer.untrained(seed=0)
 
 
 @pytest.fixture(scope="module")
