@@ -7,6 +7,7 @@ imports from."""
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -21,8 +22,13 @@ WALK = "bandai-namco/dataset-1/data.zip::data/dataset-1_walk_normal_001.bvh"
 @pytest.fixture(scope="module")
 def venv(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("wheel")
+    # build from a copy of the source (a build in place would leave a build/ folder whose stale files a later
+    # wheel could pick up)
+    src = tmp / "src"
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".git", "build", "dist", "runs", ".cache", "node_modules",
+                                                             "*.egg-info", "__pycache__", ".pytest_cache"))
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                            "-w", str(tmp / "dist"), str(REPO)], capture_output=True, text=True, timeout=600)
+                            "-w", str(tmp / "dist"), str(src)], capture_output=True, text=True, timeout=600)
     assert build.returncode == 0, build.stderr[-3000:]
     wheel = next((tmp / "dist").glob("morphostyle-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
