@@ -1,4 +1,4 @@
-"""``morphostyle serve | stream | vmc | record | replay | export | bench | fuzz``: the runtime's commands.
+"""``morphostyle serve | stream | vmc | record | broker | replay | export | bench | fuzz``: the runtime's commands.
 
 Each handler imports what it needs (torch, zmq) when it runs, so ``morphostyle --help`` stays fast.
 ``serve`` runs a worker until SIGINT/SIGTERM (frames already computed are sent, sockets closed with a
@@ -98,6 +98,17 @@ def cmd_record(args: argparse.Namespace) -> int:
     print(json.dumps({"event": "recording", "listen": rec.endpoint, "output": args.output}), flush=True)
     rec.run(duration=args.duration, install_signals=True)
     print(json.dumps({"event": "recorded", "records": rec.writer.records}))
+    return 0
+
+
+def cmd_broker(args: argparse.Namespace) -> int:
+    from morphostyle.runtime.broker import Broker
+
+    broker = Broker(args.worker, bind=args.bind, pub=None if args.no_pub else args.pub, insecure=args.insecure,
+                    connect_timeout=args.connect_timeout)
+    print(json.dumps({"event": "listening", "endpoint": broker.endpoint, "pub": broker.pub_endpoint,
+                      "workers": broker.workers}), flush=True)
+    broker.run(install_signals=True)
     return 0
 
 
@@ -203,6 +214,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None)
     p.add_argument("--force", action="store_true", help="overwrite the output")
     p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("broker", help="one endpoint in front of N workers (streams placed on the least loaded)")
+    p.add_argument("--worker", action="append", required=True, help="a worker's ROUTER endpoint (repeatable)")
+    p.add_argument("--bind", default="tcp://127.0.0.1:5565", help="ROUTER endpoint clients connect to")
+    p.add_argument("--pub", default="tcp://127.0.0.1:5566", help="XPUB endpoint: the frames of every worker")
+    p.add_argument("--no-pub", action="store_true", help="no frame fan-in")
+    p.add_argument("--insecure", action="store_true", help="allow a non-loopback bind (the broker has no CURVE)")
+    p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for each worker's hello")
+    p.set_defaults(func=cmd_broker)
 
     p = sub.add_parser("replay", help="re-send a session's inputs to a worker; --verify compares the outputs")
     p.add_argument("session")

@@ -1,0 +1,325 @@
+"""``morphostyle broker``: one endpoint in front of N workers (``morphostyle serve`` processes).
+
+Clients connect to the broker's ROUTER as they would to a worker, and subscribe to its XPUB for frames.
+A worker ties streams to a connection, so the broker keeps one DEALER per (client, worker) pair, made
+lazily; the client's ``hello`` is replayed on each new worker connection and the extra ``welcome`` is
+swallowed. ``open_stream`` places the stream on the worker with the fewest streams and every later
+message of that stream goes to the same worker; messages without a stream (``heartbeat``,
+``stats_request``) go to every worker the client uses and one answer comes back (``stats_reply``s are
+merged). Stream ids are unique across workers (their PUB topics fan in): a duplicate is refused with
+``stream_exists``. Replies keep their bytes except the header's ``seq``, renumbered per client
+connection (replies of two workers interleave), and ``welcome.pub_endpoint``, set to the broker's XPUB.
+Frames of every worker's PUB reach the XPUB unchanged through one XSUB; subscriptions go upstream.
+Only the header is unpacked, except for ``welcome`` and a fanned ``stats_reply``; array buffers pass
+as they came. No CURVE: the broker binds loopback (or ``ipc://``) unless told ``insecure``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import zmq
+
+from morphostyle.errors import ConfigError
+from morphostyle.protocol import messages as m
+from morphostyle.protocol.client import Client
+from morphostyle.protocol.codec import decode, encode, error_from, frame_view
+from morphostyle.protocol.errors import ErrorCode, ProtocolError
+from morphostyle.protocol.limits import LIMIT_CEILINGS
+from morphostyle.runtime.auth import is_loopback
+from morphostyle.runtime.loop import StepLoop
+
+HEADER_MAX_BYTES = LIMIT_CEILINGS.max_header_bytes
+FANNED_TYPES = frozenset({"heartbeat", "stats_request"})  # without a stream: to every worker the client uses
+
+
+def read_header(frame: Any) -> dict | None:
+    """The msgpack header map of a message's first frame, or None when it is not one (the worker then
+    answers with the codec's error; the broker does not validate)."""
+    view = frame_view(frame)
+    if view.nbytes > HEADER_MAX_BYTES:
+        return None
+    try:
+        head = msgpack.unpackb(view, raw=False, strict_map_key=True, max_bin_len=0, max_ext_len=0,
+                               max_str_len=HEADER_MAX_BYTES, max_array_len=16, max_map_len=16)
+    except Exception:  # any unpack problem: not ours to answer
+        return None
+    return head if type(head) is dict else None
+
+
+def _str(head: dict, key: str) -> str | None:
+    value = head.get(key)
+    return value if type(value) is str else None
+
+
+@dataclass
+class Peer:
+    """One client connection of the broker: its DEALERs (worker index -> socket) and its numbering."""
+
+    ident: bytes
+    hello: list[bytes] | None = None  # the frames of its hello, replayed on new worker connections
+    hello_id: str | None = None
+    backends: dict[int, zmq.Socket] = field(default_factory=dict)
+    swallow_welcome: set[int] = field(default_factory=set)  # workers whose replayed hello is not answered yet
+    next_seq: int = 0  # seq of the next message to this client
+    fanned: dict[str, list] = field(default_factory=dict)  # msg_id -> [workers left, replies]
+
+
+class Broker(StepLoop):
+    """The broker; ``run()`` until ``stop()``, a signal or ``duration`` seconds.
+
+    ``workers``: the ROUTER endpoints of the workers; ``worker_pubs``: their PUB endpoints (None: asked
+    from each worker's ``welcome.pub_endpoint`` at start, which needs the workers up)."""
+
+    thread_name = "morphostyle-broker"
+
+    def __init__(self, workers: Sequence[str], *, bind: str = "tcp://127.0.0.1:5565",
+                 pub: str | None = "tcp://127.0.0.1:5566", worker_pubs: Sequence[str | None] | None = None,
+                 context: zmq.Context | None = None, clock: Callable[[], float] = time.time,
+                 max_clients: int = 256, insecure: bool = False, connect_timeout: float = 30.0) -> None:
+        if not workers:
+            raise ConfigError("a broker needs at least one worker", "give --worker tcp://HOST:PORT (repeatable)")
+        for ep in (bind, pub):
+            if ep is not None and not insecure and not is_loopback(ep):
+                raise ConfigError(f"the broker would bind {ep}, not loopback, and it has no CURVE",
+                                  "bind 127.0.0.1 or ipc://, or pass --insecure on a trusted network")
+        self.ctx = context or zmq.Context.instance()
+        self.workers = list(workers)
+        self.clock = clock
+        self.max_clients = max_clients
+        if worker_pubs is None:
+            worker_pubs = [self.probe_pub(ep, connect_timeout) for ep in self.workers] if pub is not None else []
+        self.worker_pubs = [p for p in worker_pubs if p]
+        self.front = self._bind(zmq.ROUTER, bind)
+        self.front.setsockopt(zmq.SNDHWM, 100000)
+        self.front.setsockopt(zmq.RCVHWM, 100000)
+        self.endpoint = self.front.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.xpub = self.xsub = None
+        self.pub_endpoint: str | None = None
+        if pub is not None:
+            self.xpub = self._bind(zmq.XPUB, pub)
+            self.pub_endpoint = self.xpub.getsockopt_string(zmq.LAST_ENDPOINT)
+            self.xsub = self.ctx.socket(zmq.XSUB)
+            self.xsub.setsockopt(zmq.LINGER, 0)
+            for ep in self.worker_pubs:
+                self.xsub.connect(ep)
+        self.peers: dict[bytes, Peer] = {}
+        self.owner: dict[str, tuple[bytes, int]] = {}  # open (or opening) stream id -> (client, worker)
+        self.opening: dict[tuple[bytes, str], str] = {}  # (client, open_stream msg_id) -> stream id
+        self.load = [0] * len(self.workers)  # streams placed on each worker
+        self.poller = zmq.Poller()
+        self.poller.register(self.front, zmq.POLLIN)
+        self.socks: dict[zmq.Socket, tuple[Peer, int]] = {}
+        for sock in (self.xpub, self.xsub):
+            if sock is not None:
+                self.poller.register(sock, zmq.POLLIN)
+        self.forwarded = 0  # messages passed client -> worker
+        self._init_loop()
+
+    def _bind(self, kind: int, endpoint: str) -> zmq.Socket:
+        sock = self.ctx.socket(kind)
+        sock.setsockopt(zmq.LINGER, 1000)
+        if endpoint.startswith("tcp://") and endpoint.endswith(":0"):
+            sock.bind_to_random_port(endpoint[:-2])
+        else:
+            sock.bind(endpoint)
+        return sock
+
+    def probe_pub(self, endpoint: str, timeout: float) -> str | None:
+        """The PUB endpoint a worker names in its ``welcome`` (a short hello on a connection of its own)."""
+        try:
+            with Client(endpoint, context=self.ctx, timeout=timeout, resume=False, linger_ms=0,
+                        name="morphostyle-broker 0.1") as probe:
+                assert probe.welcome is not None
+                return probe.welcome.pub_endpoint
+        except TimeoutError:
+            raise ConfigError(f"worker {endpoint} did not answer hello within {timeout} s",
+                              "start it first (morphostyle serve) or check the endpoint") from None
+
+    # ------------------------------------------------------------------------------ client side
+
+    def _peer(self, ident: bytes) -> Peer | None:
+        peer = self.peers.get(ident)
+        if peer is None and len(self.peers) < self.max_clients:
+            peer = self.peers[ident] = Peer(ident)
+        return peer
+
+    def _backend(self, peer: Peer, w: int) -> zmq.Socket:
+        sock = peer.backends.get(w)
+        if sock is None:
+            sock = self.ctx.socket(zmq.DEALER)
+            sock.setsockopt(zmq.LINGER, 1000)
+            sock.setsockopt(zmq.SNDHWM, 100000)
+            sock.setsockopt(zmq.RCVHWM, 100000)
+            sock.connect(self.workers[w])
+            peer.backends[w] = sock
+            self.socks[sock] = (peer, w)
+            self.poller.register(sock, zmq.POLLIN)
+            if peer.hello is not None:  # a later worker: say the client's hello there too
+                sock.send_multipart(peer.hello)
+                peer.swallow_welcome.add(w)
+        return sock
+
+    def _send(self, peer: Peer, w: int, payload: list) -> None:
+        self._backend(peer, w).send_multipart(payload, copy=False)
+        self.forwarded += 1
+
+    def _home(self, peer: Peer) -> int:
+        return min(peer.backends) if peer.backends else 0
+
+    def from_client(self, ident: bytes, payload: list) -> None:
+        peer = self._peer(ident)
+        if peer is None or not payload:
+            return
+        head = read_header(payload[0])
+        if head is None:
+            self._send(peer, self._home(peer), payload)
+            return
+        mtype, sid, msg_id = _str(head, "type"), _str(head, "stream"), _str(head, "msg_id")
+        if mtype == "hello" and peer.hello is None:
+            self._send(peer, self._home(peer), payload)  # before it is kept, so that it goes once
+            peer.hello, peer.hello_id = [bytes(frame_view(f)) for f in payload], msg_id
+        elif mtype == "open_stream" and sid is not None:
+            if sid in self.owner:
+                self._refuse(peer, head, ErrorCode.STREAM_EXISTS,
+                             f"stream {sid!r} is already open behind this broker; choose another stream id")
+                return
+            w = min(range(len(self.workers)), key=lambda i: (self.load[i], i))
+            self.owner[sid] = (ident, w)
+            self.load[w] += 1
+            if msg_id is not None:
+                self.opening[(ident, msg_id)] = sid
+            self._send(peer, w, payload)
+        elif sid is not None and self.owner.get(sid, (None,))[0] == ident:
+            self._send(peer, self.owner[sid][1], payload)
+        elif sid is None and mtype in FANNED_TYPES and len(peer.backends) > 1:
+            if msg_id is not None:
+                peer.fanned[msg_id] = [len(peer.backends), []]
+            frames = [bytes(frame_view(f)) for f in payload]
+            for w in list(peer.backends):
+                self._send(peer, w, frames)
+        else:  # unknown stream, a second hello, anything else: the home worker answers
+            self._send(peer, self._home(peer), payload)
+
+    def _refuse(self, peer: Peer, head: dict, code: ErrorCode, text: str) -> None:
+        seq = head.get("seq") if type(head.get("seq")) is int else None
+        exc = ProtocolError(code, text, seq, stream=_str(head, "stream"), msg_id=_str(head, "msg_id"))
+        self._to_client(peer, encode(error_from(exc, seq=0, ts=self.clock())))
+
+    # ------------------------------------------------------------------------------ worker side
+
+    def _to_client(self, peer: Peer, payload: list, head: dict | None = None) -> None:
+        """Send ``payload`` to the client with the next seq of its connection in the header."""
+        head = read_header(payload[0]) if head is None else head
+        if head is None:
+            return
+        head["seq"] = peer.next_seq
+        peer.next_seq += 1
+        self.front.send_multipart([peer.ident, msgpack.packb(head, use_bin_type=True), *payload[1:]], copy=False)
+
+    def _release(self, sid: str | None, ident: bytes) -> None:
+        if sid is not None and self.owner.get(sid, (None,))[0] == ident:
+            _, w = self.owner.pop(sid)
+            self.load[w] -= 1
+
+    def from_worker(self, peer: Peer, w: int, payload: list) -> None:
+        head = read_header(payload[0]) if payload else None
+        if head is None:
+            return
+        mtype, sid, reply_to = _str(head, "type"), _str(head, "stream"), _str(head, "reply_to")
+        if mtype == "welcome":
+            if w in peer.swallow_welcome:
+                peer.swallow_welcome.discard(w)
+                return
+            payload = self._welcome(payload)
+        elif mtype == "heartbeat" and reply_to is None:
+            return  # the worker probing its connection to the broker; the client ignores these anyway
+        elif mtype == "error" and w in peer.swallow_welcome and reply_to == peer.hello_id:
+            peer.swallow_welcome.discard(w)  # the replayed hello was refused: the client already knows
+            return
+        if reply_to is not None and (peer.ident, reply_to) in self.opening:
+            opened = self.opening.pop((peer.ident, reply_to))
+            if mtype != "stream_opened":
+                self._release(opened, peer.ident)
+        if mtype == "closed":
+            self._release(sid, peer.ident)
+        if reply_to is not None and reply_to in peer.fanned:
+            left = peer.fanned[reply_to]
+            left[0] -= 1
+            left[1].append(payload)
+            if left[0] > 0:
+                return
+            del peer.fanned[reply_to]
+            payload = self._merge(left[1])
+            head = None
+        self._to_client(peer, payload, head)
+
+    def _welcome(self, payload: list) -> list:
+        """The worker's welcome with the broker's XPUB as ``pub_endpoint``."""
+        if self.pub_endpoint is None:
+            return payload
+        try:
+            content = msgpack.unpackb(frame_view(payload[1]), raw=False, strict_map_key=True)
+        except Exception:
+            return payload
+        if type(content) is dict and "pub_endpoint" in content:
+            content["pub_endpoint"] = self.pub_endpoint
+            return [payload[0], msgpack.packb(content, use_bin_type=True), *payload[2:]]
+        return payload
+
+    @staticmethod
+    def _merge(replies: list[list]) -> list:
+        """One answer from the answers of every worker: ``stats_reply``s merged (streams listed together,
+        ``open_streams`` summed, the longest uptime); otherwise the first answer."""
+        try:
+            msgs = [decode(r, LIMIT_CEILINGS, accept=m.SERVER_TYPES) for r in replies]
+        except ProtocolError:
+            return replies[0]
+        stats = [x for x in msgs if isinstance(x, m.StatsReply)]
+        if len(stats) != len(msgs):
+            return replies[0]
+        merged = dataclasses.replace(stats[0], uptime_s=max(s.uptime_s for s in stats),
+                                     open_streams=sum(s.open_streams for s in stats),
+                                     streams=tuple(x for s in stats for x in s.streams))
+        return encode(merged)
+
+    # ------------------------------------------------------------------------------ loop
+
+    def step(self, timeout_ms: int = 50) -> None:
+        events = dict(self.poller.poll(timeout_ms))
+        if self.front in events:
+            while True:
+                try:
+                    frames = self.front.recv_multipart(zmq.NOBLOCK, copy=False)
+                except zmq.Again:
+                    break
+                self.from_client(frames[0].bytes, frames[1:])
+        for sock, (peer, w) in list(self.socks.items()):
+            if sock in events:
+                while True:
+                    try:
+                        payload = sock.recv_multipart(zmq.NOBLOCK, copy=False)
+                    except zmq.Again:
+                        break
+                    self.from_worker(peer, w, payload)
+        for src, dst in ((self.xsub, self.xpub), (self.xpub, self.xsub)):  # frames down, subscriptions up
+            if src is not None and src in events:
+                while True:
+                    try:
+                        frames = src.recv_multipart(zmq.NOBLOCK, copy=False)
+                    except zmq.Again:
+                        break
+                    dst.send_multipart(frames, copy=False)
+
+    def finish(self) -> None:
+        self.step(0)
+
+    def close(self) -> None:
+        for sock in [self.front, self.xpub, self.xsub, *self.socks]:
+            if sock is not None and not sock.closed:
+                sock.close(linger=1000)
