@@ -384,3 +384,90 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> BenchReport:
     report.rows.insert(0, {"what": "machine", "ours": machine, "naive": st.checkpoint_id, "ratio": None,
                            "unit": "", "note": ""})
     return report
+
+
+def round_trips(endpoint: str, n: int, streams: int = 0, kind: str = "heartbeat") -> np.ndarray:
+    """Seconds of ``n`` request/reply round trips on one connection to ``endpoint`` (a worker or a
+    broker): ``heartbeat`` (with a msg_id, no stream: a broker sends it to every worker the connection
+    uses) or ``stats`` (of the connection's first stream: a broker sends it to that stream's worker).
+    ``streams`` chunk-mode streams are opened first (through a broker they land on the least loaded
+    workers) and closed at the end; the first 5% of the round trips are a warm-up, not returned."""
+    from morphostyle.protocol.client import Client
+
+    warm = max(n // 20, 1)
+    out = np.empty(n, np.float64)  # (n,) seconds
+    with Client(endpoint, timeout=30, resume=False, linger_ms=1000) as c:
+        sids = [f"rt{i}-{time.monotonic_ns()}" for i in range(streams)]
+        for sid in sids:
+            c.open_stream(sid)
+        for i in range(-warm, n):
+            t0 = time.perf_counter()
+            if kind == "stats":
+                c.stats(sids[0])
+            else:
+                c.request(m.Heartbeat(msg_id=c.msg_id()), m.Heartbeat)
+            if i >= 0:
+                out[i] = time.perf_counter() - t0
+        for sid in sids:
+            c.close_stream(sid, flush=False)
+    return out
+
+
+def broker_overhead(worker: str, broker: str, n: int = 2000) -> dict:
+    """p50 / p99 of round trips direct to ``worker`` and through ``broker`` (which fronts it and others),
+    milliseconds, for three cases: a heartbeat on a connection with no stream (one worker), a stream's
+    stats (routed to the stream's worker), and a heartbeat of a connection whose two streams sit on two
+    workers (fanned out to both, one answer back). Blocks of direct and brokered runs alternate, so that
+    a load change on the machine hits both."""
+    cases = (("heartbeat, no stream", "heartbeat", 0), ("stats of a stream", "stats", 1),
+             ("heartbeat, streams on 2 workers", "heartbeat", 2))
+    rows = {}
+    for label, kind, streams in cases:
+        direct, via = [], []
+        for _ in range(2):
+            direct.append(round_trips(worker, n // 2, streams, kind))
+            via.append(round_trips(broker, n // 2, streams, kind))
+        d, b = np.concatenate(direct) * 1e3, np.concatenate(via) * 1e3  # (n,) ms
+        rows[label] = {"direct_p50_ms": round(float(np.percentile(d, 50)), 3),
+                       "direct_p99_ms": round(float(np.percentile(d, 99)), 3),
+                       "broker_p50_ms": round(float(np.percentile(b, 50)), 3),
+                       "broker_p99_ms": round(float(np.percentile(b, 99)), 3),
+                       "overhead_p50_ms": round(float(np.percentile(b, 50) - np.percentile(d, 50)), 3)}
+    return {"round_trips": n, "machine": f"{platform.machine()}, {platform.python_version()}", "cases": rows}
+
+
+def run_broker_overhead(n: int = 2000, workers: int = 2, timeout: float = 60.0) -> dict:
+    """``broker_overhead`` on ``workers`` fresh ``morphostyle serve --untrained`` processes and a
+    ``morphostyle broker`` process in front of them, all on loopback; the processes are stopped after."""
+    import json
+    import socket
+    import subprocess
+    import sys
+
+    def port() -> int:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    def start(args: list[str]) -> tuple[subprocess.Popen, dict]:
+        proc = subprocess.Popen([sys.executable, "-m", "morphostyle", *args], stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+        procs.append(proc)
+        return proc, json.loads(proc.stdout.readline())
+
+    procs: list[subprocess.Popen] = []
+    try:
+        eps = [start(["serve", "--untrained", "--threads", "1", "--device", "cpu", "--bind",
+                      f"tcp://127.0.0.1:{port()}", "--pub", f"tcp://127.0.0.1:{port()}"])[1]["endpoint"]
+               for _ in range(workers)]
+        _, info = start(["broker", "--bind", f"tcp://127.0.0.1:{port()}", "--pub", f"tcp://127.0.0.1:{port()}",
+                         "--connect-timeout", str(timeout), *[a for ep in eps for a in ("--worker", ep)]])
+        return {"workers": workers, **broker_overhead(eps[0], info["endpoint"], n)}
+    finally:
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()

@@ -68,6 +68,7 @@ class Peer:
     swallow_welcome: set[int] = field(default_factory=set)  # workers whose replayed hello is not answered yet
     next_seq: int = 0  # seq of the next message to this client
     fanned: dict[str, list] = field(default_factory=dict)  # msg_id -> [workers left, replies]
+    last_seen: float = field(default_factory=time.monotonic)
 
 
 class Broker(StepLoop):
@@ -81,7 +82,8 @@ class Broker(StepLoop):
     def __init__(self, workers: Sequence[str], *, bind: str = "tcp://127.0.0.1:5565",
                  pub: str | None = "tcp://127.0.0.1:5566", worker_pubs: Sequence[str | None] | None = None,
                  context: zmq.Context | None = None, clock: Callable[[], float] = time.time,
-                 max_clients: int = 256, insecure: bool = False, connect_timeout: float = 30.0) -> None:
+                 max_clients: int = 256, insecure: bool = False, connect_timeout: float = 30.0,
+                 peer_idle_s: float = 60.0) -> None:
         if not workers:
             raise ConfigError("a broker needs at least one worker", "give --worker tcp://HOST:PORT (repeatable)")
         for ep in (bind, pub):
@@ -92,6 +94,8 @@ class Broker(StepLoop):
         self.workers = list(workers)
         self.clock = clock
         self.max_clients = max_clients
+        self.peer_idle_s = peer_idle_s  # a client silent this long is forgotten (its worker connections closed)
+        self.next_sweep = time.monotonic() + 1.0
         if worker_pubs is None:
             worker_pubs = [self.probe_pub(ep, connect_timeout) for ep in self.workers] if pub is not None else []
         self.worker_pubs = [p for p in worker_pubs if p]
@@ -176,6 +180,7 @@ class Broker(StepLoop):
         peer = self._peer(ident)
         if peer is None or not payload:
             return
+        peer.last_seen = time.monotonic()
         head = read_header(payload[0])
         if head is None:
             self._send(peer, self._home(peer), payload)
@@ -315,6 +320,27 @@ class Broker(StepLoop):
                     except zmq.Again:
                         break
                     dst.send_multipart(frames, copy=False)
+        now = time.monotonic()
+        if now >= self.next_sweep:
+            self.next_sweep = now + 1.0
+            self.sweep(now)
+
+    def sweep(self, now: float) -> None:
+        """Forget the clients silent for ``peer_idle_s`` (a live client heartbeats): close their worker
+        connections (the workers free their streams, reason ``disconnect``) and release their stream ids."""
+        for ident, peer in list(self.peers.items()):
+            if now - peer.last_seen <= self.peer_idle_s:
+                continue
+            for sock in peer.backends.values():
+                self.poller.unregister(sock)
+                del self.socks[sock]
+                sock.close(linger=0)
+            for sid, (owner, _) in list(self.owner.items()):
+                if owner == ident:
+                    self._release(sid, ident)
+            for key in [k for k in self.opening if k[0] == ident]:
+                del self.opening[key]
+            del self.peers[ident]
 
     def finish(self) -> None:
         self.step(0)

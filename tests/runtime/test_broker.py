@@ -19,6 +19,8 @@ from morphostyle.protocol import messages as m
 from morphostyle.protocol.client import Client, ClientCore, ClientError, collect
 from morphostyle.protocol.codec import decode, decode_pub, encode
 from morphostyle.protocol.limits import LIMIT_CEILINGS
+from morphostyle.runtime.bench import broker_overhead
+from morphostyle.runtime.broker import Broker
 
 SIDS = ("walk-a", "walk-b")
 
@@ -173,3 +175,31 @@ def test_broker_refuses_a_duplicate_stream_id_and_numbers_replies_per_connection
         assert seqs == list(range(len(seqs)))
     finally:
         dealer.close()
+
+
+def test_broker_forgets_a_silent_client_and_frees_its_stream_ids(cluster):
+    workers, _ = cluster
+    broker = Broker([w["endpoint"] for w in workers], bind="tcp://127.0.0.1:0", pub=None,
+                    peer_idle_s=1.0).run_in_thread()
+    try:
+        with Client(broker.endpoint, timeout=30, resume=False) as a:
+            a.open_stream("silent")
+            a.open_stream("silent-2")
+            assert sorted(broker.owner) == ["silent", "silent-2"] and broker.load == [1, 1]
+            deadline = time.monotonic() + 10
+            while broker.peers and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert not broker.peers and not broker.owner and broker.load == [0, 0]
+        with Client(broker.endpoint, timeout=30, resume=False) as b:
+            b.open_stream("silent")  # the id is free again, on the workers too (disconnect)
+    finally:
+        broker.stop()
+        broker.join()
+
+
+def test_broker_overhead_measures_round_trips_both_ways(cluster):
+    workers, broker = cluster
+    out = broker_overhead(workers[0]["endpoint"], broker["endpoint"], n=40)
+    assert len(out["cases"]) == 3
+    for row in out["cases"].values():
+        assert 0 < row["direct_p50_ms"] <= row["direct_p99_ms"] and 0 < row["broker_p50_ms"] <= row["broker_p99_ms"]
