@@ -265,17 +265,17 @@ class Broker(StepLoop):
         self._to_client(peer, payload, head)
 
     def _welcome(self, payload: list) -> list:
-        """The worker's welcome with the broker's XPUB as ``pub_endpoint``."""
-        if self.pub_endpoint is None:
-            return payload
+        """The worker's welcome with the broker's XPUB as ``pub_endpoint`` (none without an XPUB)."""
         try:
             content = msgpack.unpackb(frame_view(payload[1]), raw=False, strict_map_key=True)
-        except Exception:
+        except Exception:  # not ours to answer: the client's codec says what is wrong
             return payload
-        if type(content) is dict and "pub_endpoint" in content:
+        if type(content) is not dict or content.get("pub_endpoint") == self.pub_endpoint:
+            return payload
+        content.pop("pub_endpoint", None)
+        if self.pub_endpoint is not None:
             content["pub_endpoint"] = self.pub_endpoint
-            return [payload[0], msgpack.packb(content, use_bin_type=True), *payload[2:]]
-        return payload
+        return [payload[0], msgpack.packb(content, use_bin_type=True), *payload[2:]]
 
     @staticmethod
     def _merge(replies: list[list]) -> list:

@@ -183,6 +183,7 @@ def test_broker_forgets_a_silent_client_and_frees_its_stream_ids(cluster):
                     peer_idle_s=1.0).run_in_thread()
     try:
         with Client(broker.endpoint, timeout=30, resume=False) as a:
+            assert a.welcome.pub_endpoint is None  # no XPUB: no worker's PUB named either
             a.open_stream("silent")
             a.open_stream("silent-2")
             assert sorted(broker.owner) == ["silent", "silent-2"] and broker.load == [1, 1]
