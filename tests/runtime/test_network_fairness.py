@@ -63,6 +63,8 @@ def test_a_greedy_connection_does_not_starve_a_healthy_one(st, walk):
         greedy.send_window(sid, first_frame=taken, positions=walk[taken : taken + 1])
         assert greedy.stats(sid).streams[0].frames_in == taken + 1
         assert not [x for x in greedy.inbox if isinstance(x, m.Error)]
+        for c in (greedy, healthy):  # closed, so no backlog of this test outlives it into the next test's worker
+            c.close()
 
 
 def test_stream_slots_are_reserved_for_newcomers(st):
