@@ -144,7 +144,7 @@ def client_message(draw):
     return draw(struct_of(cls, dims))
 
 
-@SETTINGS
+@settings(SETTINGS, max_examples=300)  # enough built messages to cover every client type
 @given(client_message())
 def test_built_messages_round_trip_through_the_codec(msg):
     COUNTS["built" if msg is not None else "gave_up"] += 1
