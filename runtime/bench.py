@@ -436,38 +436,55 @@ def broker_overhead(worker: str, broker: str, n: int = 2000) -> dict:
     return {"round_trips": n, "machine": f"{platform.machine()}, {platform.python_version()}", "cases": rows}
 
 
-def run_broker_overhead(n: int = 2000, workers: int = 2, timeout: float = 60.0) -> dict:
-    """``broker_overhead`` on ``workers`` fresh ``morphostyle serve --untrained`` processes and a
-    ``morphostyle broker`` process in front of them, all on loopback; the processes are stopped after."""
-    import json
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
     import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_process(args: list[str]):
+    """``python -m morphostyle ARGS`` (serve, broker) as a child process -> (Popen, its first JSON line)."""
+    import json
     import subprocess
     import sys
 
-    def port() -> int:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            return s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "morphostyle", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    return proc, json.loads(proc.stdout.readline())
 
-    def start(args: list[str]) -> tuple[subprocess.Popen, dict]:
-        proc = subprocess.Popen([sys.executable, "-m", "morphostyle", *args], stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL, text=True)
+
+def stop_processes(procs: list) -> None:
+    """Terminate child processes, killing any that has not ended 15 s later."""
+    import subprocess
+
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def run_broker_overhead(n: int = 2000, workers: int = 2, timeout: float = 60.0) -> dict:
+    """``broker_overhead`` on ``workers`` fresh ``morphostyle serve --untrained`` processes and a
+    ``morphostyle broker`` process in front of them, all on loopback; the processes are stopped after."""
+    procs: list = []
+
+    def start(args: list[str]) -> dict:
+        proc, info = start_process(args)
         procs.append(proc)
-        return proc, json.loads(proc.stdout.readline())
+        return info
 
-    procs: list[subprocess.Popen] = []
     try:
         eps = [start(["serve", "--untrained", "--threads", "1", "--device", "cpu", "--bind",
-                      f"tcp://127.0.0.1:{port()}", "--pub", f"tcp://127.0.0.1:{port()}"])[1]["endpoint"]
+                      f"tcp://127.0.0.1:{free_port()}", "--pub", f"tcp://127.0.0.1:{free_port()}"])["endpoint"]
                for _ in range(workers)]
-        _, info = start(["broker", "--bind", f"tcp://127.0.0.1:{port()}", "--pub", f"tcp://127.0.0.1:{port()}",
-                         "--connect-timeout", str(timeout), *[a for ep in eps for a in ("--worker", ep)]])
+        info = start(["broker", "--bind", f"tcp://127.0.0.1:{free_port()}", "--pub", f"tcp://127.0.0.1:{free_port()}",
+                      "--connect-timeout", str(timeout), *[a for ep in eps for a in ("--worker", ep)]])
         return {"workers": workers, **broker_overhead(eps[0], info["endpoint"], n)}
     finally:
-        for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_processes(procs)

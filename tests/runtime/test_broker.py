@@ -5,10 +5,7 @@ both workers; a duplicate stream id is refused with ``stream_exists``; replies c
 
 from __future__ import annotations
 
-import json
-import socket
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -19,26 +16,15 @@ from morphostyle.protocol import messages as m
 from morphostyle.protocol.client import Client, ClientCore, ClientError, collect
 from morphostyle.protocol.codec import decode, decode_pub, encode
 from morphostyle.protocol.limits import LIMIT_CEILINGS
-from morphostyle.runtime.bench import broker_overhead
+from morphostyle.runtime.bench import broker_overhead, free_port, start_process, stop_processes
 from morphostyle.runtime.broker import Broker
 
 SIDS = ("walk-a", "walk-b")
 
 
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def start(args: list[str]) -> tuple[subprocess.Popen, dict]:
-    proc = subprocess.Popen([sys.executable, "-m", "morphostyle", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
-    line = proc.stdout.readline()
-    info = json.loads(line)
-    assert info["event"] == "listening", line
+    proc, info = start_process(args)
+    assert info["event"] == "listening", info
     return proc, info
 
 
@@ -58,13 +44,7 @@ def cluster():
         procs.append(proc)
         yield workers, broker
     finally:
-        for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_processes(procs)
 
 
 @pytest.fixture(scope="module")
