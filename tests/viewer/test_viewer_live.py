@@ -19,23 +19,6 @@ from morphostyle.viewer.scene import ViewFrame
 pytest.importorskip("zmq")
 
 
-@pytest.fixture(scope="module")
-def worker():
-    import torch
-
-    from morphostyle.model.infer.stylizer import Stylizer
-    from morphostyle.runtime.config import WorkerConfig
-    from morphostyle.runtime.log import JsonLog
-    from morphostyle.runtime.worker import Worker
-
-    torch.set_num_threads(1)
-    w = Worker(Stylizer.untrained(), WorkerConfig(bind="tcp://127.0.0.1:0", pub="tcp://127.0.0.1:0"),
-               log=JsonLog.null()).run_in_thread()
-    yield w
-    w.stop()
-    w.join()
-
-
 def collect(source, limit_s: float = 60.0, on_frame=None) -> list[ViewFrame]:
     """Every frame of a live source until its stream closes (bounded by ``limit_s``)."""
     out: list[ViewFrame] = []
