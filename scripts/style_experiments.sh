@@ -22,6 +22,7 @@ declare -A CHANGE=(
     [film]="--set mpsm.decoder_film=true"                                # style also FiLM-modulates the decoder
     [film-code2]="--set mpsm.decoder_film=true --set loss.w_rec_code=2.0"  # + latent target E(x*) weighted up
     [code2]="--set loss.w_rec_code=2.0"                                  # latent target alone
+    [film-code4]="--set mpsm.decoder_film=true --set loss.w_rec_code=4.0"  # the latent target weighted up further
 )
 
 one() {
