@@ -34,6 +34,7 @@ from morphostyle.protocol.codec import Sequencer, decode, encode
 from morphostyle.protocol.curve import ClientKeys
 from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.protocol.limits import LIMIT_CEILINGS
+from morphostyle.protocol.monitor import EventDrain
 from morphostyle.protocol.resume import ResumeBook
 
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
@@ -226,7 +227,7 @@ class Client(ClientCore):
         self.sock.setsockopt(zmq.RECONNECT_IVL_MAX, 500)
         if keys is not None:
             keys.apply(self.sock)
-        self.mon = self.sock.get_monitor_socket(RESUME_EVENTS) if resume else None
+        self.mon = EventDrain(self.sock, RESUME_EVENTS, name="client-monitor") if resume else None
         self.down = False  # the connection dropped; windows are kept, not sent, until the resume
         self.resuming = False
         self.resumes = 0  # how many times the streams were resumed
@@ -259,14 +260,8 @@ class Client(ClientCore):
         """Handle the connection's transport events: down after a disconnect, resume after a new handshake."""
         if self.mon is None or self.resuming:
             return
-        from zmq.utils.monitor import recv_monitor_message
-
         up = False
-        while True:
-            try:
-                event = recv_monitor_message(self.mon, zmq.NOBLOCK)["event"]
-            except zmq.Again:
-                break
+        for event in self.mon.take():
             if event == zmq.EVENT_DISCONNECTED:
                 self.down, up = True, False
             elif event == zmq.EVENT_HANDSHAKE_SUCCEEDED and self.down:
@@ -400,8 +395,7 @@ class Client(ClientCore):
 
     def close(self) -> None:
         if self.mon is not None:
-            self.sock.disable_monitor()
-            self.mon.close(linger=0)
+            self.mon.close()
             self.mon = None
         self.sock.close(linger=self.linger_ms)
 

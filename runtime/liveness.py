@@ -16,36 +16,24 @@ from collections.abc import Sequence
 from typing import Any
 
 import zmq
-from zmq.utils.monitor import recv_monitor_message
+
+from morphostyle.protocol.monitor import EventDrain
 
 
 class PeerWatch:
     """The ROUTER's monitor socket: ``lost()`` says whether a connection dropped since the last call."""
 
     def __init__(self, router: zmq.Socket) -> None:
-        self.router = router
-        self.monitor: zmq.Socket | None = router.get_monitor_socket(zmq.EVENT_DISCONNECTED)
+        # drained by its own thread: unread events would block the context's I/O thread (protocol/monitor.py)
+        self.monitor: EventDrain | None = EventDrain(router, zmq.EVENT_DISCONNECTED, name="worker-monitor")
 
     def lost(self) -> bool:
-        """True when the transport reported a lost connection since the last call (drains the events)."""
-        seen = False
-        mon = self.monitor
-        while mon is not None:
-            try:
-                event = recv_monitor_message(mon, zmq.NOBLOCK)
-            except zmq.Again:
-                break
-            if event.get("event") == zmq.EVENT_DISCONNECTED:
-                seen = True
-        return seen
+        """True when the transport reported a lost connection since the last call (takes the events)."""
+        return self.monitor is not None and zmq.EVENT_DISCONNECTED in self.monitor.take()
 
     def close(self) -> None:
         if self.monitor is not None:
-            try:
-                self.router.disable_monitor()
-            except zmq.ZMQError:
-                pass
-            self.monitor.close(linger=0)
+            self.monitor.close()
             self.monitor = None
 
 
