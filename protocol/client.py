@@ -90,15 +90,23 @@ class ClientCore:
         self.book = ResumeBook()  # what resuming the streams after a worker restart needs (protocol/resume.py)
         self.stale_below = -1  # errors answering messages with a lower seq (sent before a resume) are dropped
         self.last_sent = clock()
+        self.resume_lost = False  # re-open streams a broker reports lost (``stream_lost``) by itself
+        self.lost: list[str] = []  # such streams waiting to be re-opened
 
     def note(self, msg: m.Message) -> m.Message | None:
-        """A received message as the user sees it: None for the worker's unsolicited heartbeats and for
-        errors answering what a restarted worker got before the resume; frames renumbered (resume)."""
+        """A received message as the user sees it: None for the worker's unsolicited heartbeats, for
+        errors answering what a restarted worker got before the resume and for a ``stream_lost`` this
+        client resumes itself; frames renumbered (resume)."""
+        if (isinstance(msg, m.Error) and msg.offending_seq is not None and msg.offending_seq < self.stale_below
+                and msg.code in STALE_CODES):
+            return None
         self.note_refused(msg)
         if isinstance(msg, m.Heartbeat) and msg.reply_to is None:
             return None
-        if (isinstance(msg, m.Error) and msg.offending_seq is not None and msg.offending_seq < self.stale_below
-                and msg.code in STALE_CODES):
+        if (self.resume_lost and isinstance(msg, m.Error) and msg.code == ErrorCode.STREAM_LOST
+                and msg.stream in self.book.streams):
+            if msg.stream not in self.lost:
+                self.lost.append(msg.stream)
             return None
         return self.book.remap(msg)
 
@@ -228,6 +236,7 @@ class Client(ClientCore):
         if keys is not None:
             keys.apply(self.sock)
         self.mon = EventDrain(self.sock, RESUME_EVENTS, name="client-monitor") if resume else None
+        self.resume_lost = resume
         self.down = False  # the connection dropped; windows are kept, not sent, until the resume
         self.resuming = False
         self.resumes = 0  # how many times the streams were resumed
@@ -268,14 +277,20 @@ class Client(ClientCore):
                 up = True
         if up:
             self._resume()
+        elif self.lost and not self.down:
+            lost, self.lost = self.lost, []
+            self._resume(lost)
 
-    def _resume(self) -> None:
-        """Say hello to the (restarted) worker and bring every open stream back (``ResumeBook.plan``)."""
+    def _resume(self, streams: list[str] | None = None) -> None:
+        """Bring open streams back (``ResumeBook.plan``): every stream after saying hello to a restarted
+        worker, or (``streams``) the ones a broker reported lost, on the same connection."""
         self.resuming, self.down = True, False
         try:
             self.stale_below = self.seq.next_seq
-            self.hello()
-            for sid in list(self.book.streams):
+            if streams is None:
+                self.lost = []
+                self.hello()
+            for sid in list(self.book.streams) if streams is None else [s for s in streams if s in self.book.streams]:
                 open_kw, windows, close = self.book.plan(sid)
                 next_frame = self.next_frame.get(sid, 0)  # the user's numbering goes on
                 self.request(self.open_msg(sid, **open_kw), m.StreamOpened)

@@ -43,6 +43,8 @@ class ErrorCode(StrEnum):
     OVERLOADED = "overloaded"
     SHUTTING_DOWN = "shutting_down"
     INTERNAL = "internal"
+    # raised by the broker (runtime/broker.py)
+    STREAM_LOST = "stream_lost"
 
 
 # The codes the codec raises (decoding one message); the others are the worker's.

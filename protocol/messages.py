@@ -442,6 +442,7 @@ ADDED_IN: dict[tuple[int, int], dict[str, tuple[str, ...]]] = {
 }
 CODES_ADDED_IN: dict[tuple[int, int], dict[str, str]] = {  # new code -> the older code that says the most
     (1, 1): {"hello_required": "unexpected_type", "hello_repeated": "unexpected_type", "joint_order": "input_mismatch"},
+    (1, 2): {"stream_lost": "shutting_down"},
 }
 
 

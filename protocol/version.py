@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import re
 
-PROTOCOL_VERSION = "1.1"  # keep in step with the version line of SPEC.md (tests/test_protocol_spec.py)
+PROTOCOL_VERSION = "1.2"  # keep in step with the version line of SPEC.md (tests/test_protocol_spec.py)
 
 _VERSION_RE = re.compile(r"^(0|[1-9][0-9]{0,2})\.(0|[1-9][0-9]{0,2})$")
 

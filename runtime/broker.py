@@ -12,6 +12,14 @@ connection (replies of two workers interleave), and ``welcome.pub_endpoint``, se
 Frames of every worker's PUB reach the XPUB unchanged through one XSUB; subscriptions go upstream.
 Only the header is unpacked, except for ``welcome`` and a fanned ``stats_reply``; array buffers pass
 as they came. No CURVE: the broker binds loopback (or ``ipc://``) unless told ``insecure``.
+
+Failover: the broker keeps one silent connection to each worker and drains its transport events
+(``protocol/monitor.py``). When a worker's connection drops (the process died), every stream placed
+on it is answered with ``error`` ``stream_lost`` (fatal) and forgotten, the clients' connections to it
+are closed (nothing queued for it is delivered to a restarted worker later), and new streams go to
+the live workers; the Python client then re-opens each lost stream and resends its unanswered windows
+(``protocol/resume.py``), so its user sees every output frame once. A worker whose connection comes
+back (restarted) takes new streams again.
 """
 
 from __future__ import annotations
@@ -31,11 +39,15 @@ from morphostyle.protocol.client import Client
 from morphostyle.protocol.codec import decode, encode, error_from, frame_view
 from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.protocol.limits import LIMIT_CEILINGS
+from morphostyle.protocol.monitor import EventDrain
+from morphostyle.protocol.version import PROTOCOL_VERSION
 from morphostyle.runtime.auth import is_loopback
 from morphostyle.runtime.loop import StepLoop
 
 HEADER_MAX_BYTES = LIMIT_CEILINGS.max_header_bytes
 FANNED_TYPES = frozenset({"heartbeat", "stats_request"})  # without a stream: to every worker the client uses
+WORKER_EVENTS = zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_SUCCEEDED  # what the broker watches per worker
+NO_WORKER_RETRY_MS = 1000  # ``overloaded.retry_after_ms`` when no worker is up
 
 
 def read_header(frame: Any) -> dict | None:
@@ -67,7 +79,8 @@ class Peer:
     backends: dict[int, zmq.Socket] = field(default_factory=dict)
     swallow_welcome: set[int] = field(default_factory=set)  # workers whose replayed hello is not answered yet
     next_seq: int = 0  # seq of the next message to this client
-    fanned: dict[str, list] = field(default_factory=dict)  # msg_id -> [workers left, replies]
+    fanned: dict[str, list] = field(default_factory=dict)  # msg_id -> [workers yet to answer (set), replies]
+    protocol: str = PROTOCOL_VERSION  # the version its welcome negotiated (what the broker's own errors use)
     last_seen: float = field(default_factory=time.monotonic)
 
 
@@ -116,6 +129,15 @@ class Broker(StepLoop):
         self.owner: dict[str, tuple[bytes, int]] = {}  # open (or opening) stream id -> (client, worker)
         self.opening: dict[tuple[bytes, str], str] = {}  # (client, open_stream msg_id) -> stream id
         self.load = [0] * len(self.workers)  # streams placed on each worker
+        self.alive = [True] * len(self.workers)  # False from a worker's disconnect until it is back
+        self.lost_workers = 0  # worker deaths seen
+        self.watch: list[tuple[zmq.Socket, EventDrain]] = []  # a silent connection per worker, and its events
+        for ep in self.workers:
+            sock = self.ctx.socket(zmq.DEALER)
+            sock.setsockopt(zmq.LINGER, 0)
+            drain = EventDrain(sock, WORKER_EVENTS, name="broker-worker-monitor")
+            sock.connect(ep)
+            self.watch.append((sock, drain))
         self.poller = zmq.Poller()
         self.poller.register(self.front, zmq.POLLIN)
         self.socks: dict[zmq.Socket, tuple[Peer, int]] = {}
@@ -174,7 +196,9 @@ class Broker(StepLoop):
         self.forwarded += 1
 
     def _home(self, peer: Peer) -> int:
-        return min(peer.backends) if peer.backends else 0
+        up = [w for w in range(len(self.workers)) if self.alive[w]]
+        mine = [w for w in peer.backends if self.alive[w]]
+        return min(mine) if mine else (up[0] if up else 0)
 
     def from_client(self, ident: bytes, payload: list) -> None:
         peer = self._peer(ident)
@@ -194,7 +218,12 @@ class Broker(StepLoop):
                 self._refuse(peer, head, ErrorCode.STREAM_EXISTS,
                              f"stream {sid!r} is already open behind this broker; choose another stream id")
                 return
-            w = min(range(len(self.workers)), key=lambda i: (self.load[i], i))
+            up = [i for i in range(len(self.workers)) if self.alive[i]]
+            if not up:
+                self._refuse(peer, head, ErrorCode.OVERLOADED, "no worker behind this broker is up; retry later",
+                             retry_after_ms=NO_WORKER_RETRY_MS)
+                return
+            w = min(up, key=lambda i: (self.load[i], i))
             self.owner[sid] = (ident, w)
             self.load[w] += 1
             if msg_id is not None:
@@ -204,17 +233,21 @@ class Broker(StepLoop):
             self._send(peer, self.owner[sid][1], payload)
         elif sid is None and mtype in FANNED_TYPES and len(peer.backends) > 1:
             if msg_id is not None:
-                peer.fanned[msg_id] = [len(peer.backends), []]
+                peer.fanned[msg_id] = [set(peer.backends), []]
             frames = [bytes(frame_view(f)) for f in payload]
             for w in list(peer.backends):
                 self._send(peer, w, frames)
         else:  # unknown stream, a second hello, anything else: the home worker answers
             self._send(peer, self._home(peer), payload)
 
-    def _refuse(self, peer: Peer, head: dict, code: ErrorCode, text: str) -> None:
+    def _refuse(self, peer: Peer, head: dict, code: ErrorCode, text: str, **fields: Any) -> None:
         seq = head.get("seq") if type(head.get("seq")) is int else None
         exc = ProtocolError(code, text, seq, stream=_str(head, "stream"), msg_id=_str(head, "msg_id"))
-        self._to_client(peer, encode(error_from(exc, seq=0, ts=self.clock())))
+        self._error(peer, dataclasses.replace(error_from(exc, seq=0, ts=self.clock()), **fields))
+
+    def _error(self, peer: Peer, err: m.Error) -> None:
+        """One of the broker's own errors to the client, in the version its connection negotiated."""
+        self._to_client(peer, encode(m.for_version(err, peer.protocol)))
 
     # ------------------------------------------------------------------------------ worker side
 
@@ -241,7 +274,7 @@ class Broker(StepLoop):
             if w in peer.swallow_welcome:
                 peer.swallow_welcome.discard(w)
                 return
-            payload = self._welcome(payload)
+            payload = self._welcome(peer, payload)
         elif mtype == "heartbeat" and reply_to is None:
             return  # the worker probing its connection to the broker; the client ignores these anyway
         elif mtype == "error" and w in peer.swallow_welcome and reply_to == peer.hello_id:
@@ -255,21 +288,24 @@ class Broker(StepLoop):
             self._release(sid, peer.ident)
         if reply_to is not None and reply_to in peer.fanned:
             left = peer.fanned[reply_to]
-            left[0] -= 1
+            left[0].discard(w)
             left[1].append(payload)
-            if left[0] > 0:
+            if left[0]:
                 return
             del peer.fanned[reply_to]
             payload = self._merge(left[1])
             head = None
         self._to_client(peer, payload, head)
 
-    def _welcome(self, payload: list) -> list:
-        """The worker's welcome with the broker's XPUB as ``pub_endpoint`` (none without an XPUB)."""
+    def _welcome(self, peer: Peer, payload: list) -> list:
+        """The worker's welcome with the broker's XPUB as ``pub_endpoint`` (none without an XPUB); notes
+        the version it negotiated."""
         try:
             content = msgpack.unpackb(frame_view(payload[1]), raw=False, strict_map_key=True)
         except Exception:  # not ours to answer: the client's codec says what is wrong
             return payload
+        if type(content) is dict and type(content.get("protocol")) is str:
+            peer.protocol = content["protocol"]
         if type(content) is not dict or content.get("pub_endpoint") == self.pub_endpoint:
             return payload
         content.pop("pub_endpoint", None)
@@ -320,10 +356,54 @@ class Broker(StepLoop):
                     except zmq.Again:
                         break
                     dst.send_multipart(frames, copy=False)
+        self._check_workers()
         now = time.monotonic()
         if now >= self.next_sweep:
             self.next_sweep = now + 1.0
             self.sweep(now)
+
+    def _check_workers(self) -> None:
+        """Follow each worker's connection: a drop loses its streams, a new handshake brings it back."""
+        for w, (_, drain) in enumerate(self.watch):
+            for event in drain.take():
+                if event == zmq.EVENT_DISCONNECTED and self.alive[w]:
+                    self.lose(w)
+                elif event == zmq.EVENT_HANDSHAKE_SUCCEEDED and not self.alive[w]:
+                    self.alive[w] = True
+
+    def lose(self, w: int) -> None:
+        """Worker ``w`` is gone: ``stream_lost`` for each of its streams (open or opening), its
+        connections closed, its share of fanned requests no longer awaited."""
+        self.alive[w] = False
+        self.lost_workers += 1
+        for sid, (ident, ww) in list(self.owner.items()):
+            if ww != w:
+                continue
+            self._release(sid, ident)
+            peer = self.peers.get(ident)
+            opening = [mid for (i, mid), s in self.opening.items() if i == ident and s == sid]
+            for mid in opening:
+                del self.opening[(ident, mid)]
+            if peer is not None:
+                self._error(peer, m.Error(
+                    code=ErrorCode.STREAM_LOST.value, fatal=True, stream=sid, reply_to=opening[0] if opening else None,
+                    message=f"the worker serving stream {sid!r} stopped; open it again to go on (the id is free)",
+                    seq=0, ts=self.clock()))
+        self.load[w] = 0
+        for peer in self.peers.values():
+            sock = peer.backends.pop(w, None)
+            if sock is not None:
+                self.poller.unregister(sock)
+                del self.socks[sock]
+                sock.close(linger=0)
+            peer.swallow_welcome.discard(w)
+            for msg_id, left in list(peer.fanned.items()):
+                if w in left[0]:
+                    left[0].discard(w)
+                    if not left[0]:
+                        del peer.fanned[msg_id]
+                        if left[1]:  # the live workers' answers (none: the request times out at the client)
+                            self._to_client(peer, self._merge(left[1]))
 
     def sweep(self, now: float) -> None:
         """Forget the clients silent for ``peer_idle_s`` (a live client heartbeats): close their worker
@@ -346,6 +426,9 @@ class Broker(StepLoop):
         self.step(0)
 
     def close(self) -> None:
+        for sock, drain in self.watch:
+            drain.close()
+            sock.close(linger=0)
         for sock in [self.front, self.xpub, self.xsub, *self.socks]:
             if sock is not None and not sock.closed:
                 sock.close(linger=1000)

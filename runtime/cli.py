@@ -12,6 +12,8 @@ import argparse
 import json
 import sys
 
+from morphostyle.errors import ConfigError
+
 
 def _stylizer(args: argparse.Namespace):
     import torch
@@ -134,6 +136,18 @@ def cmd_vmc(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from morphostyle.runtime.bench import BenchConfig, run_bench, run_soak
 
+    if args.workers:
+        from morphostyle.runtime.cluster_bench import ClusterBenchConfig, run_cluster_bench, table
+
+        if args.workers < 1 or args.workers > 64:
+            raise ConfigError(f"--workers {args.workers} is out of range", "give 1 to 64 worker processes")
+        r = run_cluster_bench(ClusterBenchConfig(workers=args.workers, streams=args.streams, seconds=args.seconds,
+                                                 quick=args.quick, untrained=args.untrained))
+        print(table(r))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(r, f, indent=1)
+        return 0 if r["ok"] else 1
     if args.soak:
         soak = run_soak(streams=args.streams, seconds=args.seconds, device=args.device)
         print(json.dumps(soak))
@@ -247,6 +261,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--quick", action="store_true", help="a short run (tests)")
     p.add_argument("--json", default=None, help="also write the rows here")
+    p.add_argument("--workers", type=int, default=0,
+                   help="benchmark a broker in front of N worker processes beside one worker: capacity, "
+                        "broker overhead, failover (runtime/cluster_bench.py)")
+    p.add_argument("--untrained", action="store_true", help="with --workers: the untrained model (same compute)")
     p.add_argument("--soak", action="store_true",
                    help="a soak run instead: --streams streams for --seconds; lost/reordered frames, RSS")
     p.set_defaults(func=cmd_bench)

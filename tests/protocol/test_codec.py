@@ -219,7 +219,7 @@ def test_garbage_bytes_and_seq_unknown():
     assert err.code is E.MALFORMED and err.seq is None
 
 
-@pytest.mark.parametrize("version", ["2.0", "0.9", "1.2", "abc", "1", 1.0, None, "01.0"])
+@pytest.mark.parametrize("version", ["2.0", "0.9", "1.9", "abc", "1", 1.0, None, "01.0"])
 def test_bad_version(version):
     head = _head(version=version if version is not None else _DROP)
     err = _code(_window_frames(head=head))

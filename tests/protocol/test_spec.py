@@ -146,7 +146,8 @@ def test_error_code_table_matches_enum():
     rows = SPEC[("section", "Error codes")]["rows"]
     assert [r[0] for r in rows] == [c.value for c in ErrorCode]
     for code, raised_by, *_ in rows:
-        assert raised_by == ("codec" if ErrorCode(code) in CODEC_CODES else "worker"), code
+        expected = "codec" if ErrorCode(code) in CODEC_CODES else "broker" if code == "stream_lost" else "worker"
+        assert raised_by == expected, code
 
 
 def test_canonical_facts_in_spec_match_constants():

@@ -16,8 +16,8 @@ from morphostyle.protocol import messages as m
 from morphostyle.protocol.client import Client, ClientCore, ClientError, collect
 from morphostyle.protocol.codec import decode, decode_pub, encode
 from morphostyle.protocol.limits import LIMIT_CEILINGS
-from morphostyle.runtime.bench import broker_overhead, free_port, start_process, stop_processes
 from morphostyle.runtime.broker import Broker
+from morphostyle.runtime.cluster_bench import broker_overhead, free_port, start_process, stop_processes
 
 SIDS = ("walk-a", "walk-b")
 

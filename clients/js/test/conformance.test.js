@@ -319,7 +319,7 @@ test("named rigs: their joint order is accepted, another refused with joint_orde
 
 test("every error code of the spec", async () => {
   const codes = [...SPEC.split("## 8. Error codes")[1].split("## 9.")[0].matchAll(/^\| `(\w+)` \|/gm)].map((m) => m[1]);
-  const notProvokable = new Set(["overloaded", "shutting_down", "internal"]); // load, a stopping worker, a bug
+  const notProvokable = new Set(["overloaded", "shutting_down", "internal", "stream_lost"]); // load, a stopping worker, a bug, a broker whose worker died
   const seen = new Set();
   const c = await Client.connect(bind);
   const expect = async (code, frames, stream) => {

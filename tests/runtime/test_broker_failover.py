@@ -1,0 +1,55 @@
+"""Failover behind the broker, with real processes: two ``morphostyle serve`` workers and a broker on
+loopback, ten streams pushed through it, and one worker killed with SIGKILL half-way. Every stream
+must still give each output frame exactly once and in order (the broker answers the dead worker's
+streams with ``stream_lost``; the client re-opens them on the other worker and resends what was not
+answered); the broker then serves new streams on the surviving worker only, and a 1.1 client gets
+the code it knows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from morphostyle.protocol import messages as m
+from morphostyle.protocol.client import Client
+from morphostyle.protocol.errors import ErrorCode
+from morphostyle.runtime.broker import Broker
+from morphostyle.runtime.cluster_bench import cluster, failover
+
+
+def test_killing_a_worker_under_ten_streams_loses_and_repeats_no_frame():
+    with cluster(2, untrained=True) as cl:
+        r = failover(cl, streams=10, seconds=20.0)
+        assert cl.procs[0].poll() is not None  # the worker really died
+        with Client(cl.broker["endpoint"], timeout=60) as c:  # new streams go to the live worker
+            for i in range(3):
+                c.open_stream(f"after-{i}")
+            stats = c.stats()
+            assert {s.stream for s in stats.streams} == {f"after-{i}" for i in range(3)}
+    assert r["closed"] == 10 and r["intact"], r
+    assert r["frames_per_stream"] == [400]  # 20 s at 30 fps -> 400 output frames at 20 fps, for every stream
+    assert r["client_resumes"] >= 1  # the lost streams were re-opened, not merely finished elsewhere
+    assert np.isfinite(r["resume_s"])
+
+
+@pytest.mark.parametrize("version", ["1.2", "1.1"])
+def test_the_dead_workers_streams_get_stream_lost_in_the_peers_version(version):
+    with cluster(2, untrained=True) as cl:
+        broker = Broker([w["endpoint"] for w in cl.workers], bind="tcp://127.0.0.1:0", pub=None).run_in_thread()
+        try:
+            with Client(broker.endpoint, timeout=60, resume=False, hello=False) as c:
+                c.welcome = c.request(m.Hello(client="old", msg_id=c.msg_id(), version=version), m.Welcome)
+                assert c.welcome.protocol == version
+                c.open_stream("a")
+                c.open_stream("b")  # least loaded: one stream per worker
+                on0 = next(sid for sid, (_, w) in broker.owner.items() if w == 0)
+                cl.procs[0].kill()
+                got = c.recv(10.0)
+                assert isinstance(got, m.Error) and got.stream == on0 and got.fatal and got.version == version
+                assert got.code == (ErrorCode.STREAM_LOST if version == "1.2" else ErrorCode.SHUTTING_DOWN)
+                assert on0 not in broker.owner and broker.alive == [False, True]
+                c.open_stream(on0)  # the id is free; placed on the live worker
+                assert broker.owner[on0][1] == 1
+        finally:
+            broker.stop()
+            broker.join()
