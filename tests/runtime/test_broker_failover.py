@@ -53,3 +53,20 @@ def test_the_dead_workers_streams_get_stream_lost_in_the_peers_version(version):
         finally:
             broker.stop()
             broker.join()
+
+
+def test_bench_workers_command_reports_capacity_overhead_and_failover(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "cluster.json"
+    run = subprocess.run([sys.executable, "-m", "morphostyle", "bench", "--workers", "2", "--quick", "--untrained",
+                          "--streams", "4", "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "scale-out" in run.stdout and "failover" in run.stdout
+    r = json.loads(out.read_text())
+    assert r["ok"] and r["one_worker"]["intact"] and r["broker"]["intact"] and r["failover"]["intact"]
+    assert r["one_worker"]["streams_real_time"] > 0 and r["scale_out"] > 0
+    assert set(r["broker_overhead"]["cases"]) == {"heartbeat, no stream", "stats of a stream",
+                                                  "heartbeat, streams on 2 workers"}
