@@ -126,10 +126,21 @@ def cmd_vmc(args: argparse.Namespace) -> int:
     from morphostyle.runtime.vmc import VmcBridge
 
     host, _, port = args.osc.rpartition(":")
-    bridge = VmcBridge(args.pub, host or "127.0.0.1", int(port), stream=args.stream, names=args.names)
-    print(json.dumps({"event": "bridging", "pub": args.pub, "osc": args.osc, "stream": args.stream}), flush=True)
+    from morphostyle.protocol.playout import PlayoutConfig
+
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"--osc {args.osc!r} has no valid port", "give HOST:PORT, e.g. 127.0.0.1:39539")
+    try:
+        playout = PlayoutConfig(rate=args.rate or 60.0, delay_s=args.delay, max_delay_s=max(args.delay, 1.5))
+    except ValueError:
+        raise ConfigError(f"--delay {args.delay} is out of range", "give 0 to 60 seconds") from None
+    bridge = VmcBridge(args.pub, host or "127.0.0.1", int(port), stream=args.stream, names=args.names,
+                       rate=args.rate, playout=playout)
+    print(json.dumps({"event": "bridging", "pub": args.pub, "osc": args.osc, "stream": args.stream,
+                      "rate": args.rate}), flush=True)
     bridge.run(duration=args.duration, install_signals=True)
-    print(json.dumps({"event": "done", "bundles": bridge.bundles}))
+    print(json.dumps({"event": "done", "bundles": bridge.bundles, "playout": bridge.playout_stats(),
+                      "late_ticks": bridge.late_ticks}))
     return 0
 
 
@@ -218,6 +229,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--names", default="unity", help="bone names: unity (HumanBodyBones), mixamo, smpl, or a JSON "
                    "file mapping every canonical joint to the avatar's bone")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--rate", type=float, default=60.0,
+                   help="bundles per second per stream, paced and interpolated (0: one per frame as it comes)")
+    p.add_argument("--delay", type=float, default=0.1,
+                   help="seconds the jitter buffer waits before the first frame plays (it learns more if needed)")
     p.set_defaults(func=cmd_vmc)
 
     p = sub.add_parser("record", help="proxy clients to a worker and write every message to a session file")

@@ -14,6 +14,12 @@ frame, one OSC bundle over UDP (python-osc):
   offset;
 * ``/VMC/Ext/T`` (stream time, s) and ``/VMC/Ext/OK 1``.
 
+Pacing: by default the bridge does not send a bundle per frame as frames arrive (the worker sends
+them in bursts, a hop or a chunk at a time); each stream goes through a ``protocol/playout.py``
+jitter buffer and the bridge sends one bundle per stream on a steady ``rate`` clock (60 Hz), the pose
+interpolated between the 20 fps frames around that instant. The buffer adds a small delay, bounded
+and reported (``playout_stats``). ``rate=0`` sends every frame as it comes (the old behaviour).
+
 Rest and rotations: the worker's rotations are relative to the rest of ``frames.rest_offsets`` (the
 target body's bones, section 1 of SPEC.md). VMC receivers treat identity local rotations as the
 humanoid's T-pose, so rest and rotations are re-expressed exactly on the T-pose of
@@ -32,6 +38,8 @@ from __future__ import annotations
 
 import json
 import socket
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +57,7 @@ from morphostyle.protocol import messages as m
 from morphostyle.protocol.codec import decode_pub, pub_topic
 from morphostyle.protocol.errors import ProtocolError
 from morphostyle.protocol.limits import LIMIT_CEILINGS
+from morphostyle.protocol.playout import Playout, PlayoutConfig
 from morphostyle.runtime.loop import StepLoop
 
 # Canonical joint -> Unity HumanBodyBones (the default bone map).
@@ -105,10 +114,17 @@ def vmc_pose(frames: m.Frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     """What the bundles of a frames message carry, in MorphoStyle's frame: root positions (N, 3) and
     rotations (N, 4), Hips position relative to the root (N, 3), T-pose offsets (22, 3) and local
     T-pose rotations (N, 22, 4) (joint 0: relative to the root)."""
-    pos = np.asarray(frames.positions, np.float64)  # (N, 22, 3)
-    if frames.rest_offsets is not None:
-        rest = Skeleton(JOINT_NAMES, PARENTS, np.asarray(frames.rest_offsets, np.float64))
-        rot = np.asarray(frames.rotations, np.float64)  # (N, 22, 4) on rest
+    return pose_arrays(frames.positions, frames.rotations, frames.rest_offsets, frames.heading)
+
+
+def pose_arrays(positions: np.ndarray, rotations: np.ndarray, rest_offsets: np.ndarray | None,
+                heading: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``vmc_pose`` of N poses given as arrays: positions (N, 22, 3), local rotations (N, 22, 4) on
+    ``rest_offsets`` (22, 3) (None: solved from the positions), heading (N,)."""
+    pos = np.asarray(positions, np.float64)  # (N, 22, 3)
+    if rest_offsets is not None:
+        rest = Skeleton(JOINT_NAMES, PARENTS, np.asarray(rest_offsets, np.float64))
+        rot = np.asarray(rotations, np.float64)  # (N, 22, 4) on rest
     else:
         lengths = np.median(bone_lengths_of(pos), axis=0)  # (22,)
         rest = Skeleton(JOINT_NAMES, PARENTS, RAW_OFFSETS * lengths[:, None])
@@ -116,7 +132,7 @@ def vmc_pose(frames: m.Frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     tpose, trot = to_tpose(rest, rot)  # same world positions on a T-pose rest
     root_pos = pos[:, 0].copy()  # (N, 3)
     root_pos[:, 1] = 0.0
-    root_rot = yaw_quat(frames.heading)  # (N, 4)
+    root_rot = yaw_quat(heading)  # (N, 4)
     inv = qinv(root_rot)
     hips = qrot(inv, pos[:, 0] - root_pos)  # (N, 3) in the root's frame
     trot = np.array(trot)
@@ -137,8 +153,13 @@ def _message(address: str, name: str, p: np.ndarray, q: np.ndarray) -> bytes:
 
 def frame_bundles(frames: m.Frames, names: dict[str, str] | None = None) -> list[bytes]:
     """One OSC bundle (datagram bytes) per frame of a frames message; ``names``: the bone map."""
+    return pose_bundles(vmc_pose(frames), np.asarray(frames.frame_index, np.float64) / 20.0, names)
+
+
+def pose_bundles(pose: tuple[np.ndarray, ...], times: np.ndarray, names: dict[str, str] | None = None) -> list[bytes]:
+    """One OSC bundle per pose of ``pose_arrays``' output; ``times``: (N,) stream seconds for /VMC/Ext/T."""
     names = names or HUMAN_BONES
-    root_pos, root_rot, hips, offsets, rot = vmc_pose(frames)
+    root_pos, root_rot, hips, offsets, rot = pose
     root_pos, root_rot = to_unity_position(root_pos), to_unity_quat(root_rot)
     hips, offsets, rot = to_unity_position(hips), to_unity_position(offsets), to_unity_quat(rot)
     out = []
@@ -148,7 +169,7 @@ def frame_bundles(frames: m.Frames, names: dict[str, str] | None = None) -> list
         for j, joint in enumerate(JOINT_NAMES):
             b.add_content(_message("/VMC/Ext/Bone/Pos", names[joint], hips[i] if j == 0 else offsets[j], rot[i, j]))
         t = OscMessageBuilder("/VMC/Ext/T")
-        t.add_arg(float(frames.frame_index[i]) / 20.0, "f")
+        t.add_arg(float(times[i]), "f")
         b.add_content(t.build())
         ok = OscMessageBuilder("/VMC/Ext/OK")
         ok.add_arg(1, "i")
@@ -163,8 +184,19 @@ class VmcBridge(StepLoop):
     thread_name = "morphostyle-vmc"
 
     def __init__(self, pub: str, host: str = "127.0.0.1", port: int = 39539, *, stream: str | None = None,
-                 context: zmq.Context | None = None, names: str | dict[str, str] | None = None) -> None:
+                 context: zmq.Context | None = None, names: str | dict[str, str] | None = None,
+                 rate: float = 60.0, playout: PlayoutConfig | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not (rate == 0 or 1 <= rate <= 1000):
+            raise ConfigError(f"VMC rate {rate} is out of range", "give 1 to 1000 bundles per second, or 0 (unpaced)")
         self.names = bone_map(names)
+        self.rate = rate
+        self.playout_cfg = playout or PlayoutConfig(rate=rate or 60.0)
+        self.clock = clock
+        self.playouts: dict[str, Playout] = {}  # stream -> its jitter buffer (paced mode)
+        self.next_tick: float | None = None
+        self.late_ticks = 0  # ticks the loop reached more than one period late
+        self.finished: dict[str, dict] = {}  # playout stats of the streams played to their end
         self.ctx = context or zmq.Context.instance()
         self.sub = self.ctx.socket(zmq.SUB)
         self.sub.setsockopt(zmq.LINGER, 0)
@@ -177,9 +209,31 @@ class VmcBridge(StepLoop):
         self._init_loop()
 
     def step(self, timeout_ms: int = 50) -> int:
+        """Take what the PUB socket has and send what is due; returns the bundles sent."""
+        if not self.rate:
+            return self._drain(timeout_ms)
+        now = self.clock()
+        if self.next_tick is None:
+            self.next_tick = now
+        wait_ms = max(int((self.next_tick - now) * 1000), 0)
+        self._drain(min(wait_ms, timeout_ms))
+        now = self.clock()
+        if now < self.next_tick:
+            return 0
+        sent = self._tick(now)
+        period = 1.0 / self.rate
+        self.next_tick += period
+        if now - self.next_tick > period:  # the loop fell behind: start the clock again from now
+            self.late_ticks += 1
+            self.next_tick = now + period
+        return sent
+
+    def _drain(self, timeout_ms: int) -> int:
+        """Read every waiting PUB message (after waiting up to ``timeout_ms`` for one); unpaced, send
+        their frames at once."""
+        sent = 0
         if not self.sub.poll(timeout_ms):
             return 0
-        sent = 0
         while True:
             try:
                 raw = self.sub.recv_multipart(zmq.NOBLOCK, copy=False)
@@ -191,10 +245,38 @@ class VmcBridge(StepLoop):
                 continue
             if isinstance(msg, m.Frames):
                 self.frames_seen += len(msg.frame_index)
+                if self.rate:
+                    pl = self.playouts.get(msg.stream)
+                    if pl is None:
+                        pl = self.playouts[msg.stream] = Playout(self.playout_cfg)
+                    pl.push(msg, self.clock())
+                    continue
                 for dgram in frame_bundles(msg, self.names):
                     self.udp.sendto(dgram, self.target)
                     sent += 1
                     self.bundles += 1
+
+    def _tick(self, now: float) -> int:
+        """One bundle per stream with a pose due at ``now``; finished streams are forgotten."""
+        sent = 0
+        for sid, pl in list(self.playouts.items()):
+            pose = pl.sample(now)
+            if pose is None:
+                continue
+            arrays = pose_arrays(pose.positions[None], pose.rotations[None], pose.rest_offsets,
+                                 np.array([pose.heading]))
+            for dgram in pose_bundles(arrays, np.array([pose.t]), self.names):
+                self.udp.sendto(dgram, self.target)
+                sent += 1
+                self.bundles += 1
+            if pl.done(now):
+                self.finished[sid] = pl.stats()
+                del self.playouts[sid]
+        return sent
+
+    def playout_stats(self) -> dict[str, dict]:
+        """Per stream (playing or finished): the delay the buffer adds, samples, underruns, clock jumps."""
+        return {**self.finished, **{sid: pl.stats() for sid, pl in self.playouts.items()}}
 
     def close(self) -> None:
         self.sub.close(linger=0)

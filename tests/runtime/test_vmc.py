@@ -71,7 +71,7 @@ def test_vmc_bundles_rebuild_the_worker_frames_within_a_centimetre(st):
     rx.start()
     w = Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub="tcp://127.0.0.1:0"), log=JsonLog.null()).run_in_thread()
     try:
-        bridge = VmcBridge(w.pub_endpoint, "127.0.0.1", udp.getsockname()[1], stream="v", names="mixamo")
+        bridge = VmcBridge(w.pub_endpoint, "127.0.0.1", udp.getsockname()[1], stream="v", names="mixamo", rate=0)
         bridge.run_in_thread()
         time.sleep(1.0)  # the SUB socket's subscription reaches the PUB socket
         c = Client(w.endpoint)
@@ -127,3 +127,77 @@ def test_frames_without_rest_offsets_still_rebuild_the_positions():
                  heading=np.zeros(8, np.float32), timings={})
     for dgram, target in zip(frame_bundles(f), pos, strict=True):
         assert float(np.abs(rebuild(OscBundle(dgram), HUMAN_BONES) - target).max()) < 0.01
+
+
+def test_paced_bridge_sends_sixty_interpolated_bundles_a_second_from_bursty_frames(st):
+    """Default (paced) bridge: a stream-mode stream sends 20 fps frames in bursts of a hop; the bridge
+    sends one bundle every 1/60 s, its pose interpolated between the frames around that instant."""
+    walk = synthetic_walk(150, 30.0)  # 5 s at 30 fps
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    udp.bind(("127.0.0.1", 0))
+    udp.settimeout(0.5)
+    got: list[tuple[float, bytes]] = []
+    running = threading.Event()
+    running.set()
+
+    def receive() -> None:
+        while running.is_set():
+            try:
+                got.append((time.monotonic(), udp.recvfrom(65536)[0]))
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+
+    rx = threading.Thread(target=receive, daemon=True)
+    rx.start()
+    names = bone_map("unity")
+    w = Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub="tcp://127.0.0.1:0"), log=JsonLog.null()).run_in_thread()
+    try:
+        bridge = VmcBridge(w.pub_endpoint, "127.0.0.1", udp.getsockname()[1], stream="p").run_in_thread()
+        time.sleep(1.0)  # the SUB socket's subscription reaches the PUB socket
+        c = Client(w.endpoint)
+        c.open_stream("p", fps=30.0, mode="stream", hop=4, lookahead=2)
+        t0 = time.monotonic()
+        for i in range(0, len(walk), 3):  # at the performer's rate
+            time.sleep(max(t0 + (i + 3) / 30.0 - time.monotonic(), 0.0))
+            c.send_window("p", positions=walk[i : i + 3])
+        c.close_stream("p")
+        want = collect(list(c.frames("p")))
+        deadline = time.monotonic() + 10
+        while "p" not in bridge.finished and time.monotonic() < deadline:
+            time.sleep(0.05)
+        stats = bridge.playout_stats()["p"]
+        bridge.stop()
+        bridge.join()
+        c.close()
+    finally:
+        running.clear()
+        w.stop()
+        w.join()
+        rx.join(2)
+        udp.close()
+    bundles = [OscBundle(d) for _, d in got]
+    stream_t = np.array([next(x.params[0] for x in b if x.address == "/VMC/Ext/T") for b in bundles])
+    n_frames = len(want["positions"])
+    assert abs(len(bundles) - (n_frames - 1) / 20.0 * 60.0) < 0.15 * len(bundles)  # 60 a second of motion
+    assert np.all(np.diff(stream_t) >= -1e-6)  # never back in time
+    steps = np.diff(stream_t)
+    assert np.mean(np.abs(steps - 1 / 60) < 5e-3) > 0.8  # steady: 1/60 s of motion per bundle (thread wake-ups jitter)
+    arrivals = np.array([t for t, _ in got])
+    assert np.percentile(np.diff(arrivals), 95) < 0.05  # no bursts (generous: a shared machine)
+    assert stats["delay_s"] <= 1.5 and stats["samples"] == len(bundles)
+    # each bundle is the worker's motion at its stream time: the frame itself where the time falls on
+    # one (1 cm, as unpaced), otherwise between its two frames (slerped rotations are not lerped
+    # positions: the distance to the lerp stays within the frames' own step)
+    frame_t = want["frame_index"] / 20.0
+    for b, t in zip(bundles, stream_t, strict=True):
+        k = min(int(np.searchsorted(frame_t, t, side="right")) - 1, n_frames - 2)
+        a = (t - frame_t[k]) * 20.0
+        p0, p1 = want["positions"][k], want["positions"][k + 1]
+        err = float(np.abs(rebuild(b, names) - ((1 - a) * p0 + a * p1)).max())
+        if min(a, 1 - a) < 0.01:
+            assert err < 0.01, (t, err)
+        else:
+            assert err < 0.01 + float(np.abs(p1 - p0).max()), (t, err)

@@ -318,7 +318,7 @@ def test_vmc_bridge_sends_one_osc_bundle_per_frame_to_a_udp_receiver(st, walk):
     rx = threading.Thread(target=receive, daemon=True)
     rx.start()
     with start(st) as w:
-        bridge = VmcBridge(w.pub_endpoint, "127.0.0.1", udp.getsockname()[1], stream="v").run_in_thread()
+        bridge = VmcBridge(w.pub_endpoint, "127.0.0.1", udp.getsockname()[1], stream="v", rate=0).run_in_thread()
         time.sleep(1.0)  # the SUB socket's subscription reaches the PUB socket
         c = Client(w.endpoint)
         c.open_stream("v", fps=30.0)

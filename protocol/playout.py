@@ -1,0 +1,180 @@
+"""Paced playout: a stream's frames played on a steady clock at the receiver's rate, never in bursts.
+
+The worker sends a stream's output frames (20 fps) in bursts: a hop or a chunk at a time. A receiver
+that shows each frame when it arrives shows bursts and pauses. ``Playout`` is a small jitter buffer
+for one stream: ``push`` the ``frames`` messages as they come, ``sample(now)`` at the receiver's rate
+(60 fps for VMC by default) and get the pose at that instant, interpolated between the two frames
+around it.
+
+Clock: the frame with index ``f`` plays at ``anchor + f / fps``; the anchor is set at the first push
+so that the first frame plays ``delay_s`` after it arrived. The delay a message gets (from its arrival
+to the playout of its first frame; its later frames follow at the stream's rate) is the latency the
+buffer adds; ``delay_s`` reports the last message's.
+When the stream runs dry (the next frame is late), the pose holds on the newest frame and the clock
+waits for it, plus ``grow_s`` of margin for the next burst; the pose never goes back in time. When
+frames come faster than they play, so that a message would wait more than ``max_delay_s``, the clock
+jumps forward (``skips``): the added latency stays bounded. ``underruns`` counts the held samples.
+
+Conventions (those of the wire, SPEC.md section 1): positions and root in metres, Y up; rotations are
+unit quaternions (w, x, y, z), local to the parent; heading is a yaw about +Y in radians. Positions,
+root and heading (unwrapped) are interpolated linearly, rotations by slerp per joint. Times are
+seconds of an injected clock (``time.monotonic`` by default in the callers); nothing here sleeps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from morphostyle.canonical import FPS
+from morphostyle.protocol import messages as m
+
+
+@dataclass(frozen=True)
+class PlayoutConfig:
+    rate: float = 60.0  # samples per second the receiver wants (VMC: 60)
+    delay_s: float = 0.1  # delay of the first frame after its arrival (the added latency at the start)
+    max_delay_s: float = 1.5  # no message waits longer than this: frames further ahead make the clock jump
+    grow_s: float = 0.05  # after running dry the clock waits this much longer than the late frame
+    fps: float = float(FPS)  # rate of the frames' frame_index (the worker's output rate)
+    max_frames: int = 4096  # frames kept at most (the oldest go first)
+
+    def __post_init__(self) -> None:
+        if not (0 < self.rate <= 1000 and 0 <= self.delay_s <= self.max_delay_s <= 60 and self.fps > 0
+                and self.grow_s >= 0 and self.max_frames >= 2):
+            raise ValueError(f"bad playout config {self}: need 0 < rate <= 1000, 0 <= delay_s <= max_delay_s <= 60")
+
+
+@dataclass(frozen=True)
+class Pose:
+    """One sampled instant of a stream."""
+
+    t: float  # stream time, seconds (frame / fps)
+    frame: float  # fractional output frame index
+    positions: np.ndarray  # (22, 3) metres
+    rotations: np.ndarray  # (22, 4) wxyz, local
+    root: np.ndarray  # (3,) metres
+    heading: float  # radians about +Y
+    rest_offsets: np.ndarray | None  # (22, 3) the rest the rotations are relative to
+    held: bool  # no newer frame was there: the newest frame, held
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, w: float) -> np.ndarray:
+    """(J, 4) x (J, 4) -> (J, 4): spherical interpolation per row at weight ``w`` in [0, 1] (shortest arc)."""
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)  # (J, 1)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))  # (J, 1)
+    sin = np.sin(theta)
+    near = sin < 1e-6
+    a = np.where(near, 1.0 - w, np.sin((1.0 - w) * theta) / np.where(near, 1.0, sin))
+    b = np.where(near, w, np.sin(w * theta) / np.where(near, 1.0, sin))
+    out = a * q0 + b * q1
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+class Playout:
+    """Jitter buffer and pacer of one stream (see the module docstring)."""
+
+    def __init__(self, config: PlayoutConfig = PlayoutConfig()) -> None:
+        self.cfg = config
+        self.delay_s = config.delay_s
+        self.anchor: float | None = None  # clock time of frame index 0
+        self.first_index: int | None = None
+        self.index = np.zeros(0, np.int64)  # (F,) buffered frame indices, increasing
+        self.positions = np.zeros((0, 22, 3), np.float64)  # (F, 22, 3)
+        self.rotations = np.zeros((0, 22, 4), np.float64)  # (F, 22, 4)
+        self.root = np.zeros((0, 3), np.float64)  # (F, 3)
+        self.heading = np.zeros(0, np.float64)  # (F,) unwrapped
+        self.rest_offsets: np.ndarray | None = None
+        self.final = False  # the stream's last frames are in: no underrun after them
+        self.last_frame = -np.inf  # the frame last sampled: the pose never goes back
+        self.underruns = 0
+        self.skips = 0
+        self.samples = 0
+
+    def push(self, frames: m.Frames, now: float) -> None:
+        """Take a ``frames`` message that arrived at ``now``; frames older than the buffer are dropped."""
+        idx = np.asarray(frames.frame_index, np.int64)
+        if idx.size == 0:
+            return
+        keep = idx > (self.index[-1] if self.index.size else -1)
+        if not keep.any():
+            return
+        idx = idx[keep]
+        head = np.asarray(frames.heading, np.float64)[keep]
+        if self.heading.size:  # continue the unwrapped heading
+            head = np.unwrap(np.concatenate([self.heading[-1:], head]))[1:]
+        else:
+            head = np.unwrap(head)
+        self.index = np.concatenate([self.index, idx])[-self.cfg.max_frames:]
+        self.positions = np.concatenate([self.positions, np.asarray(frames.positions, np.float64)[keep]])[
+            -self.cfg.max_frames:]
+        self.rotations = np.concatenate([self.rotations, np.asarray(frames.rotations, np.float64)[keep]])[
+            -self.cfg.max_frames:]
+        self.root = np.concatenate([self.root, np.asarray(frames.root, np.float64)[keep]])[-self.cfg.max_frames:]
+        self.heading = np.concatenate([self.heading, head])[-self.cfg.max_frames:]
+        if frames.rest_offsets is not None:
+            self.rest_offsets = np.asarray(frames.rest_offsets, np.float64)
+        self.final = self.final or bool(frames.final)
+        if self.anchor is None:
+            self.first_index = int(idx[0])
+            self.anchor = now + self.cfg.delay_s - idx[0] / self.cfg.fps
+        lag = self.anchor + idx[0] / self.cfg.fps - now  # how long this message waits before it plays
+        if lag > self.cfg.max_delay_s:  # frames come faster than they play: jump forward
+            self.anchor -= lag - self.cfg.max_delay_s
+            lag = self.cfg.max_delay_s
+            self.skips += 1
+        self.delay_s = max(lag, 0.0)
+
+    @property
+    def started(self) -> bool:
+        return self.anchor is not None
+
+    def done(self, now: float) -> bool:
+        """The stream's final frame has been played."""
+        return self.final and self.anchor is not None and self.index.size > 0 and \
+            (now - self.anchor) * self.cfg.fps >= self.index[-1]
+
+    def sample(self, now: float) -> Pose | None:
+        """The pose at clock time ``now`` (None before the first frame's playout time)."""
+        if self.anchor is None or self.index.size == 0:
+            return None
+        f = (now - self.anchor) * self.cfg.fps  # fractional frame index due now
+        if f < self.index[0] and self.samples == 0:
+            return None
+        self.samples += 1
+        last = self.index[-1]
+        if f > last and not self.final:  # dry: hold the newest frame; the clock waits for the next one
+            self.anchor = now - last / self.cfg.fps + self.cfg.grow_s
+            self.underruns += 1
+        f = min(max(f, self.last_frame, float(self.index[0])), float(last))  # never back in time
+        self.last_frame = f
+        k = int(np.searchsorted(self.index, f, side="right")) - 1  # index[k] <= f < index[k + 1]
+        k = min(max(k, 0), self.index.size - 1)
+        k1 = min(k + 1, self.index.size - 1)
+        span = self.index[k1] - self.index[k]
+        w = 0.0 if span == 0 else float((f - self.index[k]) / span)
+        pose = self._pose(k, k1, w, held=bool(f >= last and not self.final))
+        if k > 2:  # frames well behind the clock are not needed again
+            self._drop(k - 1)
+        return pose
+
+    def _pose(self, k: int, k1: int, w: float, held: bool) -> Pose:
+        frame = float(self.index[k] + w * (self.index[k1] - self.index[k]))
+        return Pose(t=frame / self.cfg.fps, frame=frame,
+                    positions=(1 - w) * self.positions[k] + w * self.positions[k1],
+                    rotations=slerp(self.rotations[k], self.rotations[k1], w),
+                    root=(1 - w) * self.root[k] + w * self.root[k1],
+                    heading=float((1 - w) * self.heading[k] + w * self.heading[k1]),
+                    rest_offsets=self.rest_offsets, held=held)
+
+    def _drop(self, n: int) -> None:
+        self.index, self.positions, self.rotations = self.index[n:], self.positions[n:], self.rotations[n:]
+        self.root, self.heading = self.root[n:], self.heading[n:]
+
+    def stats(self) -> dict:
+        """Delay added (seconds), samples, underruns (held samples), clock jumps, frames buffered."""
+        return {"delay_s": round(self.delay_s, 4), "samples": self.samples, "underruns": self.underruns,
+                "skips": self.skips, "buffered": int(self.index.size)}
