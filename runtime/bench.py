@@ -13,7 +13,11 @@ trained weights exist: the same compute as the trained one):
    clients at their native 30 fps rate; latency = client receipt of a frames message minus the client's
    send time of the window that completed it; the run also checks that no frame was dropped or reordered;
 4. chunk vs stream mode on the same input: latency by construction and the stream output's distance
-   from the chunk output (mean per-joint position error) and its jitter (mean joint acceleration).
+   from the chunk output (mean per-joint position error) and its jitter (mean joint acceleration);
+5. VMC pacing: one stream-mode stream at the performer's 30 fps through the worker's PUB socket to
+   two VMC bridges with real UDP receivers, the paced one (60 Hz, ``protocol/playout.py``) beside the
+   naive one (a bundle per frame as it arrives): the largest and the 99th-percentile gap between
+   bundles, and the delay the jitter buffer adds.
 
 ``run_soak`` (``morphostyle bench --soak``) is a long run instead: many streams at their native rate,
 reporting lost and reordered frames, errors, and resident memory after warm-up and at the end.
@@ -41,6 +45,9 @@ class BenchConfig:
     lookahead: int = 10  # stream mode
     quick: bool = False  # a short run (tests)
     device: str = "auto"
+    vmc_seconds: float = 60.0  # length of the VMC pacing run
+    live_hop: int = 4  # stream mode of the VMC pacing run (frames of 20 fps output per hop)
+    live_lookahead: int = 2
 
 
 @dataclass
@@ -381,6 +388,86 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> BenchReport:
     sockets(st, report, cfg, "chunk")
     sockets(st, report, cfg, "stream")
     tradeoff(st, report, cfg)
+    vmc_pacing(st, report, cfg)
     report.rows.insert(0, {"what": "machine", "ours": machine, "naive": st.checkpoint_id, "ratio": None,
                            "unit": "", "note": ""})
     return report
+
+
+def vmc_pacing(st, report: BenchReport, cfg: BenchConfig) -> None:
+    import socket
+
+    from morphostyle.protocol.client import Client
+    from morphostyle.runtime.config import WorkerConfig
+    from morphostyle.runtime.log import JsonLog
+    from morphostyle.runtime.synth import synthetic_walk
+    from morphostyle.runtime.vmc import VmcBridge
+    from morphostyle.runtime.worker import Worker
+
+    secs = 5.0 if cfg.quick else cfg.vmc_seconds
+    hop, look = cfg.live_hop, cfg.live_lookahead
+    walk = synthetic_walk(int(secs * 30), fps=30.0)
+    w = Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub="tcp://127.0.0.1:0"),
+               log=JsonLog(stream=None)).run_in_thread()
+    rx: dict[int, list[float]] = {}
+    socks, bridges, threads = [], [], []
+    done = threading.Event()
+
+    def receive(sock, times) -> None:
+        while not done.is_set():
+            try:
+                sock.recvfrom(65536)
+                times.append(time.monotonic())
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+
+    try:
+        for rate in (60.0, 0.0):
+            u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            u.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+            u.bind(("127.0.0.1", 0))
+            u.settimeout(0.2)
+            socks.append(u)
+            rx[int(rate)] = []
+            t = threading.Thread(target=receive, args=(u, rx[int(rate)]), daemon=True)
+            t.start()
+            threads.append(t)
+            bridges.append(VmcBridge(w.pub_endpoint, "127.0.0.1", u.getsockname()[1], stream="vmc", rate=rate)
+                           .run_in_thread())
+        time.sleep(1.0)  # subscriptions reach the PUB socket
+        with Client(w.endpoint, timeout=60) as c:
+            c.open_stream("vmc", fps=30.0, mode="stream", hop=hop, lookahead=look)
+            t0 = time.monotonic()
+            for i in range(0, len(walk), 3):
+                time.sleep(max(t0 + (i + 3) / 30.0 - time.monotonic(), 0.0))
+                c.send_window("vmc", positions=walk[i : i + 3])
+            c.close_stream("vmc")
+            list(c.frames("vmc"))
+        deadline = time.monotonic() + 10
+        while "vmc" not in bridges[0].finished and time.monotonic() < deadline:
+            time.sleep(0.05)
+        stats = bridges[0].playout_stats().get("vmc", {})
+    finally:
+        done.set()
+        for b in bridges:
+            b.stop()
+            b.join()
+        for t in threads:
+            t.join(1)
+        for u in socks:
+            u.close()
+        w.stop()
+        w.join()
+
+    def gaps(times: list[float]) -> np.ndarray:
+        return np.diff(np.asarray(times)) * 1000 if len(times) > 1 else np.array([np.nan])  # (n - 1,) ms
+
+    ours, naive = gaps(rx[60]), gaps(rx[0])
+    note = (f"{secs:g} s stream mode hop {hop} lookahead {look}; paced 60 Hz: {len(rx[60])} bundles, "
+            f"buffer delay {stats.get('delay_s', float('nan')) * 1000:.0f} ms, {stats.get('underruns', 0)} held "
+            f"samples; naive: one per frame, {len(rx[0])} bundles")
+    report.add("VMC: largest gap between bundles", float(ours.max()), float(naive.max()), "ms", note)
+    report.add("VMC: 99th-percentile gap between bundles", float(np.percentile(ours, 99)),
+               float(np.percentile(naive, 99)), "ms", "")

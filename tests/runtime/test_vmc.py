@@ -201,3 +201,15 @@ def test_paced_bridge_sends_sixty_interpolated_bundles_a_second_from_bursty_fram
             assert err < 0.01, (t, err)
         else:
             assert err < 0.01 + float(np.abs(p1 - p0).max()), (t, err)
+
+
+def test_bench_vmc_row_puts_the_paced_bridge_beside_the_naive_one(st):
+    from morphostyle.runtime.bench import BenchConfig, BenchReport, vmc_pacing
+
+    report = BenchReport()
+    vmc_pacing(st, report, BenchConfig(quick=True))
+    rows = {r["what"]: r for r in report.rows}
+    worst = rows["VMC: largest gap between bundles"]
+    assert worst["unit"] == "ms" and worst["ours"] > 0 and worst["naive"] > 0
+    assert worst["ours"] < worst["naive"]  # hop bursts (a gap per hop) against a steady 60 Hz
+    assert "VMC: 99th-percentile gap between bundles" in rows
