@@ -92,6 +92,8 @@ class ClientCore:
         self.last_sent = clock()
         self.resume_lost = False  # re-open streams a broker reports lost (``stream_lost``) by itself
         self.lost: list[str] = []  # such streams waiting to be re-opened
+        self.lost_errors: dict[str, m.Error] = {}  # their stream_lost, given to the user if re-opening fails
+        self.lost_retry_at = 0.0  # monotonic time before which no re-open is tried (no worker was free)
 
     def note(self, msg: m.Message) -> m.Message | None:
         """A received message as the user sees it: None for the worker's unsolicited heartbeats, for
@@ -107,6 +109,7 @@ class ClientCore:
                 and msg.stream in self.book.streams):
             if msg.stream not in self.lost:
                 self.lost.append(msg.stream)
+            self.lost_errors[msg.stream] = msg
             return None
         return self.book.remap(msg)
 
@@ -240,6 +243,7 @@ class Client(ClientCore):
         self.down = False  # the connection dropped; windows are kept, not sent, until the resume
         self.resuming = False
         self.resumes = 0  # how many times the streams were resumed
+        self.resume_calls = 0  # resumes started (requests check it: a nested one may keep their reply)
         self.sock.connect(endpoint)
         if hello:
             self.hello()
@@ -253,7 +257,7 @@ class Client(ClientCore):
         wire = self.book.sent(msg) if not self.resuming else msg
         msg = self.seq.stamp(wire)
         kept = wire.stream in self.book.streams and isinstance(wire, (m.Window, m.Close))
-        if self.down and kept:
+        if kept and (self.down or wire.stream in self.lost):  # the resume sends it
             return msg
         try:
             self.sock.send_multipart(encode(msg), copy=False)
@@ -277,7 +281,7 @@ class Client(ClientCore):
                 up = True
         if up:
             self._resume()
-        elif self.lost and not self.down:
+        elif self.lost and not self.down and time.monotonic() >= self.lost_retry_at:
             lost, self.lost = self.lost, []
             self._resume(lost)
 
@@ -285,23 +289,56 @@ class Client(ClientCore):
         """Bring open streams back (``ResumeBook.plan``): every stream after saying hello to a restarted
         worker, or (``streams``) the ones a broker reported lost, on the same connection."""
         self.resuming, self.down = True, False
+        self.resume_calls += 1
         try:
             self.stale_below = self.seq.next_seq
             if streams is None:
                 self.lost = []
                 self.hello()
-            for sid in list(self.book.streams) if streams is None else [s for s in streams if s in self.book.streams]:
-                open_kw, windows, close = self.book.plan(sid)
-                next_frame = self.next_frame.get(sid, 0)  # the user's numbering goes on
-                self.request(self.open_msg(sid, **open_kw), m.StreamOpened)
-                self.next_frame[sid] = next_frame
-                for w in windows:
-                    self.send(w)
-                if close is not None:
-                    self.send(close)
+            if streams is None:
+                for sid in list(self.book.streams):
+                    self._reopen(sid)
+            else:
+                for sid in [s for s in streams if s in self.book.streams]:
+                    self._reopen_lost(sid)
             self.resumes += 1
         finally:
             self.resuming = False
+
+    def _reopen(self, sid: str) -> None:
+        """Open ``sid`` again with its first parameters and send its unanswered windows (and close)."""
+        open_kw, windows, close = self.book.plan(sid)
+        next_frame = self.next_frame.get(sid, 0)  # the user's numbering goes on
+        try:
+            self.request(self.open_msg(sid, **open_kw), m.StreamOpened)
+        finally:
+            self.next_frame[sid] = next_frame
+        for w in windows:
+            self.send(w)
+        if close is not None:
+            self.send(close)
+
+    def _reopen_lost(self, sid: str) -> None:
+        """``_reopen`` a stream a broker reported lost. No worker free (``overloaded``): tried again after
+        ``retry_after_ms``. Refused otherwise or unanswered: the stream ends for the user with the broker's
+        ``stream_lost`` (it is dropped from the book)."""
+        try:
+            self._reopen(sid)
+        except ClientError as exc:
+            if exc.error.code == ErrorCode.OVERLOADED:
+                self.lost.append(sid)
+                wait = (exc.error.retry_after_ms or 1000) / 1000.0
+                self.lost_retry_at = time.monotonic() + wait
+                return
+            self._give_up(sid)
+        except TimeoutError:
+            self._give_up(sid)
+
+    def _give_up(self, sid: str) -> None:
+        self.book.streams.pop(sid, None)
+        lost = self.lost_errors.pop(sid, None)
+        if lost is not None:
+            self.inbox.append(lost)
 
     def _recv_wire(self, timeout: float | None) -> m.Message | None:
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -345,13 +382,29 @@ class Client(ClientCore):
         """Send ``msg`` and wait for the ``reply`` (or error) answering its msg_id."""
         sent = self.send(msg)
         deadline = time.monotonic() + self.timeout
+        resumes = self.resume_calls
         while True:
             left = deadline - time.monotonic()
             got = self._recv_wire(left) if left > 0 else None
+            if self.resume_calls != resumes:  # a resume ran inside _recv_wire: its requests kept what was not theirs
+                resumes = self.resume_calls
+                kept = self._kept_reply(sent)
+                if kept is not None:
+                    if got is not None:
+                        self.inbox.append(got)
+                    got = kept
             if got is None:
                 raise self.no_reply(sent, reply)
             if (answer := self.match(sent, reply, got)) is not None:
                 return answer
+
+    def _kept_reply(self, sent: m.Message) -> m.Message | None:
+        """The message answering ``sent`` that a nested request (a resume) set aside in the inbox, if any."""
+        for i, msg in enumerate(self.inbox):
+            if msg.reply_to is not None and msg.reply_to == sent.msg_id:
+                del self.inbox[i]
+                return msg
+        return None
 
     # ------------------------------------------------------------------------------ API
 

@@ -20,7 +20,7 @@ from collections import deque
 import zmq
 from zmq.utils.monitor import recv_monitor_message
 
-POLL_MS = 100  # how often the drain thread looks at its stop flag while no event comes
+POLL_MS = 100  # poll slice of the drain thread
 KEEP_EVENTS = 1024  # events kept for the owner; older ones are dropped (the owner wants the latest)
 
 
@@ -29,10 +29,13 @@ class EventDrain:
 
     def __init__(self, sock: zmq.Socket, events: int, *, keep: int = KEEP_EVENTS, name: str = "zmq-monitor") -> None:
         self.sock = sock
-        self._mon: zmq.Socket = sock.get_monitor_socket(events)
+        # MONITOR_STOPPED too: libzmq sends it when monitoring ends (disable_monitor or the socket's close),
+        # and only then may the thread close its PAIR (an event sent to a PAIR without a peer would block)
+        self._mon: zmq.Socket = sock.get_monitor_socket(events | zmq.EVENT_MONITOR_STOPPED)
         self._events: deque[int] = deque(maxlen=keep)
+        self._dropped = 0  # OR of the kinds of events the full queue dropped since the last take()
         self._lock = threading.Lock()
-        self._stop = threading.Event()
+        self._closed = False
         self.seen = 0  # events read so far (kept or dropped)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
@@ -40,14 +43,16 @@ class EventDrain:
     def _run(self) -> None:
         mon = self._mon
         try:
-            while not self._stop.is_set():
+            while True:
                 if not mon.poll(POLL_MS):
                     continue
-                event = recv_monitor_message(mon).get("event")
+                event = int(recv_monitor_message(mon).get("event"))
                 if event == zmq.EVENT_MONITOR_STOPPED:
                     break
                 with self._lock:
-                    self._events.append(int(event))
+                    if len(self._events) == self._events.maxlen:
+                        self._dropped |= self._events[0]
+                    self._events.append(event)
                     self.seen += 1
         except zmq.ZMQError:  # the context was terminated under us: nothing left to watch
             pass
@@ -55,17 +60,25 @@ class EventDrain:
             mon.close(linger=0)
 
     def take(self) -> list[int]:
-        """The event codes seen since the last call, oldest first (at most ``keep`` of them)."""
+        """The event codes seen since the last call, oldest first (at most ``keep`` of them). When the
+        queue overflowed, one event of each dropped kind comes first, disconnects before the rest, so
+        that a dropped disconnect is never mistaken for none."""
         with self._lock:
             got = list(self._events)
+            dropped, self._dropped = self._dropped, 0
             self._events.clear()
+        if dropped:
+            kinds = [bit for bit in (1 << i for i in range(32)) if dropped & bit]
+            kinds.sort(key=lambda k: k != zmq.EVENT_DISCONNECTED)
+            got = kinds + got
         return got
 
     def close(self) -> None:
-        """Stop watching (call from the thread that owns ``sock``, before closing it)."""
-        if self._stop.is_set():
+        """Stop watching (call from the thread that owns ``sock``, before closing it): monitoring is
+        disabled first, then the thread, having read MONITOR_STOPPED, closes its PAIR."""
+        if self._closed:
             return
-        self._stop.set()
+        self._closed = True
         if not self.sock.closed:
             try:
                 self.sock.disable_monitor()

@@ -13,7 +13,8 @@ buffer adds; ``delay_s`` reports the last message's.
 When the stream runs dry (the next frame is late), the pose holds on the newest frame and the clock
 waits for it, plus ``grow_s`` of margin for the next burst; the pose never goes back in time. When
 frames come faster than they play, so that a message would wait more than ``max_delay_s``, the clock
-jumps forward (``skips``): the added latency stays bounded. ``underruns`` counts the held samples.
+jumps forward (``skips``): the added latency stays bounded. ``underruns`` counts the samples that
+found the buffer dry.
 
 Conventions (those of the wire, SPEC.md section 1): positions and root in metres, Y up; rotations are
 unit quaternions (w, x, y, z), local to the parent; heading is a yaw about +Y in radians. Positions,
@@ -128,14 +129,19 @@ class Playout:
             self.skips += 1
         self.delay_s = max(lag, 0.0)
 
+    def end(self) -> None:
+        """The stream ended (closed, or a fatal error) without a final frames message: no more frames."""
+        self.final = True
+
     @property
     def started(self) -> bool:
         return self.anchor is not None
 
     def done(self, now: float) -> bool:
         """The stream's final frame has been played."""
-        return self.final and self.anchor is not None and self.index.size > 0 and \
-            (now - self.anchor) * self.cfg.fps >= self.index[-1]
+        if self.final and self.index.size == 0:
+            return True
+        return self.final and self.anchor is not None and (now - self.anchor) * self.cfg.fps >= self.index[-1]
 
     def sample(self, now: float) -> Pose | None:
         """The pose at clock time ``now`` (None before the first frame's playout time)."""

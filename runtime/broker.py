@@ -48,6 +48,7 @@ HEADER_MAX_BYTES = LIMIT_CEILINGS.max_header_bytes
 FANNED_TYPES = frozenset({"heartbeat", "stats_request"})  # without a stream: to every worker the client uses
 WORKER_EVENTS = zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_SUCCEEDED  # what the broker watches per worker
 NO_WORKER_RETRY_MS = 1000  # ``overloaded.retry_after_ms`` when no worker is up
+WATCH_HEARTBEAT_MS = 500  # ZMTP ping interval on the broker's watch connections (timeout: 3 pings)
 
 
 def read_header(frame: Any) -> dict | None:
@@ -135,6 +136,9 @@ class Broker(StepLoop):
         for ep in self.workers:
             sock = self.ctx.socket(zmq.DEALER)
             sock.setsockopt(zmq.LINGER, 0)
+            # ZMTP heartbeats: a worker whose host vanished (no FIN, no RST) is seen as disconnected too
+            sock.setsockopt(zmq.HEARTBEAT_IVL, WATCH_HEARTBEAT_MS)
+            sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, 3 * WATCH_HEARTBEAT_MS)
             drain = EventDrain(sock, WORKER_EVENTS, name="broker-worker-monitor")
             sock.connect(ep)
             self.watch.append((sock, drain))
@@ -206,6 +210,11 @@ class Broker(StepLoop):
             return
         peer.last_seen = time.monotonic()
         head = read_header(payload[0])
+        if not any(self.alive):  # nothing to forward to: refuse what can be answered, drop the rest
+            if head is not None and _str(head, "type") != "heartbeat":
+                self._refuse(peer, head, ErrorCode.OVERLOADED, "no worker behind this broker is up; retry later",
+                             retry_after_ms=NO_WORKER_RETRY_MS)
+            return
         if head is None:
             self._send(peer, self._home(peer), payload)
             return

@@ -130,6 +130,8 @@ def cmd_vmc(args: argparse.Namespace) -> int:
 
     if not port.isdigit() or not 0 < int(port) < 65536:
         raise ConfigError(f"--osc {args.osc!r} has no valid port", "give HOST:PORT, e.g. 127.0.0.1:39539")
+    if not (args.rate == 0 or 1 <= args.rate <= 1000):
+        raise ConfigError(f"--rate {args.rate} is out of range", "give 1 to 1000 bundles per second, or 0 (unpaced)")
     try:
         playout = PlayoutConfig(rate=args.rate or 60.0, delay_s=args.delay, max_delay_s=max(args.delay, 1.5))
     except ValueError:

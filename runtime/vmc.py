@@ -37,6 +37,7 @@ position (x, y, z) to (-x, y, z) and a quaternion (w, x, y, z) to (w, x, -y, -z)
 from __future__ import annotations
 
 import json
+import math
 import socket
 import time
 from collections.abc import Callable
@@ -215,7 +216,7 @@ class VmcBridge(StepLoop):
         now = self.clock()
         if self.next_tick is None:
             self.next_tick = now
-        wait_ms = max(int((self.next_tick - now) * 1000), 0)
+        wait_ms = max(math.ceil((self.next_tick - now) * 1000), 0)
         self._drain(min(wait_ms, timeout_ms))
         now = self.clock()
         if now < self.next_tick:
@@ -223,7 +224,7 @@ class VmcBridge(StepLoop):
         sent = self._tick(now)
         period = 1.0 / self.rate
         self.next_tick += period
-        if now - self.next_tick > period:  # the loop fell behind: start the clock again from now
+        if self.next_tick < now:  # the loop fell a period behind: start the clock again from now
             self.late_ticks += 1
             self.next_tick = now + period
         return sent
@@ -243,6 +244,12 @@ class VmcBridge(StepLoop):
                 msg = decode_pub(raw, LIMIT_CEILINGS)
             except ProtocolError:
                 continue
+            if self.rate and isinstance(msg, m.StreamOpened) and msg.stream in self.playouts:
+                del self.playouts[msg.stream]  # the stream id opened again (a resume): its frames start anew
+            elif self.rate and (isinstance(msg, m.Closed) or (isinstance(msg, m.Error) and msg.fatal)):
+                pl = self.playouts.get(msg.stream)
+                if pl is not None:
+                    pl.end()  # no more frames: play what is buffered, then forget the stream
             if isinstance(msg, m.Frames):
                 self.frames_seen += len(msg.frame_index)
                 if self.rate:
@@ -262,6 +269,9 @@ class VmcBridge(StepLoop):
         for sid, pl in list(self.playouts.items()):
             pose = pl.sample(now)
             if pose is None:
+                if pl.done(now):
+                    self.finished[sid] = pl.stats()
+                    del self.playouts[sid]
                 continue
             arrays = pose_arrays(pose.positions[None], pose.rotations[None], pose.rest_offsets,
                                  np.array([pose.heading]))

@@ -7,6 +7,8 @@ private context so a failure cannot reach the rest of the suite.
 
 from __future__ import annotations
 
+import time
+
 import zmq
 
 from morphostyle.protocol.monitor import EventDrain
@@ -46,7 +48,8 @@ def test_a_router_churned_by_thousands_of_peers_leaves_its_context_working():
             d.close()
         assert _pair_talks(ctx)
         got = drain.take()
-        assert len(got) <= 16 and set(got) <= {zmq.EVENT_DISCONNECTED}  # bounded, and only what was asked
+        # bounded (16 kept + one of each dropped kind first), and only what was asked
+        assert len(got) <= 17 and set(got) <= {zmq.EVENT_DISCONNECTED}
         assert drain.seen > 0
     finally:
         drain.close()
@@ -64,4 +67,31 @@ def test_close_stops_the_thread_and_take_still_answers():
     assert isinstance(drain.take(), list)
     drain.close()  # twice is harmless
     s.close()
+    ctx.term()
+
+
+def test_an_overflowing_queue_still_reports_the_dropped_disconnect_first():
+    ctx = zmq.Context()
+    router = ctx.socket(zmq.ROUTER)
+    router.setsockopt(zmq.LINGER, 0)
+    port = router.bind_to_random_port("tcp://127.0.0.1")
+    drain = EventDrain(router, zmq.EVENT_DISCONNECTED | zmq.EVENT_ACCEPTED, keep=3)
+    try:
+        for _ in range(6):  # accepted, disconnected, ... : more than 3 kept
+            d = ctx.socket(zmq.DEALER)
+            d.setsockopt(zmq.LINGER, 0)
+            d.connect(f"tcp://127.0.0.1:{port}")
+            d.send(b"x")
+            assert router.poll(5000)
+            router.recv_multipart()
+            d.close()
+        deadline = time.monotonic() + 5
+        while drain.seen < 12 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        got = drain.take()
+        assert got[0] == zmq.EVENT_DISCONNECTED and len(got) <= 3 + 2
+        assert drain.take() == []
+    finally:
+        drain.close()
+        router.close()
     ctx.term()

@@ -70,3 +70,25 @@ def test_bench_workers_command_reports_capacity_overhead_and_failover(tmp_path):
     assert r["one_worker"]["streams_real_time"] > 0 and r["scale_out"] > 0
     assert set(r["broker_overhead"]["cases"]) == {"heartbeat, no stream", "stats of a stream",
                                                   "heartbeat, streams on 2 workers"}
+
+
+def test_the_only_worker_restarting_behind_the_broker_resumes_every_stream():
+    """One worker behind the broker, killed and started again on the same endpoints: while it is down the
+    client's re-opens are refused with ``overloaded`` and tried again; once it is back every stream goes on,
+    each output frame once and in order."""
+    from morphostyle.runtime.cluster_bench import intact, push_streams, start_process
+
+    with cluster(1, untrained=True) as cl:
+        w = cl.workers[0]
+
+        def restart() -> None:
+            cl.procs[0].kill()
+            cl.procs[0].wait(10)
+            proc, info = start_process(["serve", "--untrained", "--threads", "1", "--device", "cpu",
+                                        "--bind", w["endpoint"], "--pub", w["pub"]])
+            cl.procs.append(proc)
+            assert info["event"] == "listening", info
+
+        run = push_streams(cl.broker["endpoint"], 4, 20.0, tag="rs", kill=(300, restart))
+    assert intact(run), {k: len(v) for k, v in run["index"].items()}
+    assert run["resumes"] >= 1
