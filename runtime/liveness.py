@@ -12,6 +12,7 @@ means a slow peer, not a dead one.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -19,17 +20,33 @@ import zmq
 
 from morphostyle.protocol.monitor import EventDrain
 
+RECHECK_S = 0.5  # after a transport disconnect, connections are probed again for this long
+RECHECK_EVERY_S = 0.05  # ... this often
+
 
 class PeerWatch:
     """The ROUTER's monitor socket: ``lost()`` says whether a connection dropped since the last call."""
 
-    def __init__(self, router: zmq.Socket) -> None:
+    def __init__(self, router: zmq.Socket, recheck_s: float = RECHECK_S) -> None:
         # drained by its own thread: unread events would block the context's I/O thread (protocol/monitor.py)
         self.monitor: EventDrain | None = EventDrain(router, zmq.EVENT_DISCONNECTED, name="worker-monitor")
+        self.recheck_s = recheck_s
+        self.until = 0.0  # monotonic time until which the connections are probed again
+        self.next_probe = 0.0  # ... every RECHECK_EVERY_S
 
     def lost(self) -> bool:
-        """True when the transport reported a lost connection since the last call (takes the events)."""
-        return self.monitor is not None and zmq.EVENT_DISCONNECTED in self.monitor.take()
+        """True when the connections should be probed: a lost connection was reported in the last
+        ``recheck_s`` seconds (at most every ``RECHECK_EVERY_S``; the event can come before the ROUTER has
+        dropped the peer's route, so one probe right away is not enough)."""
+        if self.monitor is None:
+            return False
+        now = time.monotonic()
+        if zmq.EVENT_DISCONNECTED in self.monitor.take():
+            self.until, self.next_probe = now + self.recheck_s, now
+        if now < self.until and now >= self.next_probe:
+            self.next_probe = now + RECHECK_EVERY_S
+            return True
+        return False
 
     def close(self) -> None:
         if self.monitor is not None:
