@@ -22,6 +22,7 @@ connection and stream tables; the policies it applies live in their own modules 
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable
@@ -296,7 +297,7 @@ class Worker:
     def _error(self, conn: Connection, exc: ProtocolError, *, fatal: bool = False) -> None:
         err = error_from(exc, fatal=fatal, max_text_len=self.config.limits.max_text_len)
         if isinstance(exc, Overloaded):
-            object.__setattr__(err, "retry_after_ms", exc.retry_after_ms)
+            err = dataclasses.replace(err, retry_after_ms=exc.retry_after_ms)
         stream = self.streams.get(err.stream) if err.stream else None
         owned = stream is not None and stream.conn is conn
         sent = self._send(conn, err)
@@ -550,7 +551,7 @@ class Worker:
         exc = Overloaded(f"the worker serves {len(self.conns)} connections with open streams (max_connections = "
                          f"{self.config.max_connections}); retry later", 1000)
         err = error_from(exc, reply_to=to)
-        object.__setattr__(err, "retry_after_ms", exc.retry_after_ms)
+        err = dataclasses.replace(err, retry_after_ms=exc.retry_after_ms)
         self._router.send_multipart([ident, *encode(Sequencer(self.clock).stamp(err))], copy=False)
 
     def _run_batches(self) -> None:
