@@ -45,6 +45,7 @@ class BenchConfig:
     lookahead: int = 10  # stream mode
     quick: bool = False  # a short run (tests)
     device: str = "auto"
+    weights: str | None = None  # a checkpoint folder instead of the shipped weights (e.g. a live model)
     vmc_seconds: float = 60.0  # length of the VMC pacing run
     live_hop: int = 4  # stream mode of the VMC pacing run (frames of 20 fps output per hop)
     live_lookahead: int = 2
@@ -74,13 +75,16 @@ def _fmt(v: object) -> str:
     return "-" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
 
 
-def _stylizer(device: str):
+def _stylizer(device: str, weights: str | None = None):
+    """The shipped model (untrained when there are no weights), or the checkpoints in ``weights``."""
     import torch
 
     from morphostyle.errors import DataError
     from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
 
     torch.set_num_threads(1)
+    if weights:
+        return Stylizer.load(weights, config=StylizerConfig(device=device))
     try:
         return Stylizer.load(config=StylizerConfig(device=device))
     except DataError:
@@ -380,7 +384,7 @@ def run_soak(streams: int = 100, seconds: float = 120.0, warm_s: float = 20.0, c
 
 
 def run_bench(cfg: BenchConfig = BenchConfig()) -> BenchReport:
-    st = _stylizer(cfg.device)
+    st = _stylizer(cfg.device, cfg.weights)
     report = BenchReport()
     machine = f"{platform.machine()}, {threading.active_count()} threads, torch threads 1, device {st.device}"
     chunk_latency(st, report, 3 if cfg.quick else 20)

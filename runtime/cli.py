@@ -23,7 +23,10 @@ def _stylizer(args: argparse.Namespace):
     if getattr(args, "threads", None):
         torch.set_num_threads(args.threads)
     cfg = StylizerConfig(device=args.device)
-    return Stylizer.untrained(config=cfg) if args.untrained else Stylizer.load(config=cfg)
+    if args.untrained:
+        return Stylizer.untrained(config=cfg)
+    weights = getattr(args, "weights", None)
+    return Stylizer.load(weights, config=cfg) if weights else Stylizer.load(config=cfg)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -166,7 +169,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(json.dumps(soak))
         return 0 if soak["ok"] else 1
     report = run_bench(BenchConfig(seconds=args.seconds, streams=args.streams, quick=args.quick,
-                                   device=args.device))
+                                   device=args.device, weights=args.weights))
     print(report.table())
     if args.json:
         with open(args.json, "w") as f:
@@ -190,6 +193,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pub", default="tcp://127.0.0.1:5556", help="PUB endpoint (frames of every stream)")
     p.add_argument("--no-pub", action="store_true", help="no PUB socket")
     p.add_argument("--untrained", action="store_true", help="a randomly initialised model (before training)")
+    p.add_argument("--weights", default=None,
+                   help="a folder of checkpoints (style + presets, optionally a backbone; the rest from the shipped "
+                        "weights), e.g. a low-latency model trained by scripts/train_live.sh")
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
     p.add_argument("--max-batch", type=int, default=32, help="model windows per forward pass")
     p.add_argument("--heartbeat", type=float, default=5.0, help="heartbeat interval declared in welcome (s)")
@@ -282,6 +288,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="benchmark a broker in front of N worker processes beside one worker: capacity, "
                         "broker overhead, failover (runtime/cluster_bench.py)")
     p.add_argument("--untrained", action="store_true", help="with --workers: the untrained model (same compute)")
+    p.add_argument("--weights", default=None, help="a checkpoint folder instead of the shipped weights")
     p.add_argument("--soak", action="store_true",
                    help="a soak run instead: --streams streams for --seconds; lost/reordered frames, RSS")
     p.set_defaults(func=cmd_bench)
