@@ -207,16 +207,46 @@ def tradeoff(st, report: BenchReport, cfg: BenchConfig) -> None:
 
     report.add("chunk mode: latency by construction", 196 / 20 * 1000, None, "ms",
                f"jitter {jitter(base) * 1e3:.2f} mm/frame^2")
-    for hop, look in ((10, 0), (10, 10), (20, 20), (40, 40)) if not cfg.quick else ((10, 10),):
+    combos = ((4, 0), (4, 2), (10, 0), (10, 10), (20, 20), (40, 40)) if not cfg.quick else ((4, 2), (10, 10))
+    for hop, look in combos:
         _, out = simulate(st, 1, secs, "stream", True, True, hop, look)
-        p = out["positions"]
+        p = out["positions"]  # (T, 22, 3)
         k = min(len(p), len(base))
         err = float(np.linalg.norm(p[:k] - base[:k], axis=-1).mean())
+        rel = float(np.linalg.norm((p[:k] - p[:k, :1]) - (base[:k] - base[:k, :1]), axis=-1).mean())  # root-aligned
         report.add(f"stream mode hop {hop} lookahead {look}: latency by construction", (hop + look) / 20 * 1000,
-                   None, "ms", f"MPJPE vs chunk {err * 100:.1f} cm, jitter {jitter(p) * 1e3:.2f} mm/frame^2")
+                   None, "ms", f"MPJPE vs chunk {err * 100:.1f} cm ({rel * 100:.1f} cm root-aligned), "
+                               f"jitter {jitter(p) * 1e3:.2f} mm/frame^2")
 
 
-def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str) -> None:
+def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0) -> dict[int, float]:
+    """When a paced client (``protocol/playout.py`` at ``rate``) plays each output frame, given the
+    times its frames messages arrived: the arrivals are replayed through a ``Playout`` on their own
+    clock, sampled every 1 / rate s; frame f is played at the first sample that reaches it."""
+    from morphostyle.protocol.playout import Playout, PlayoutConfig
+
+    if not arrivals:
+        return {}
+    pl = Playout(PlayoutConfig(rate=rate))
+    out: dict[int, float] = {}
+    t, k, nxt = arrivals[0][0], 0, 0
+    last = int(arrivals[-1][1].frame_index[-1])
+    end = arrivals[-1][0] + 30.0
+    while t < end and nxt <= last:
+        while k < len(arrivals) and arrivals[k][0] <= t:
+            pl.push(arrivals[k][1], arrivals[k][0])
+            k += 1
+        pose = pl.sample(t)
+        if pose is not None:
+            while nxt <= pose.frame + 1e-9 and nxt <= last:
+                out[nxt] = t
+                nxt += 1
+        t += 1.0 / rate
+    return out
+
+
+def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | None = None,
+            look: int | None = None, label: str | None = None) -> None:
     from morphostyle.protocol.client import Client
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
@@ -226,25 +256,29 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str) -> None:
     n = 3 if cfg.quick else cfg.streams
     secs = 4.0 if cfg.quick else (cfg.seconds if mode == "chunk" else min(cfg.seconds, 10.0))
     fps = 30.0
+    hop = cfg.hop if hop is None else hop
+    look = cfg.lookahead if look is None else look
     frames = int(secs * fps)
     res = {}
-    for label, batch, cache in (("ours", 32, True), ("naive", 1, False)):
+    for name, batch, cache in (("ours", 32, True), ("naive", 1, False)):
         w = Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub=None, max_batch=batch, cache_styles=cache),
                    log=JsonLog(stream=None)).run_in_thread()
         c = Client(w.endpoint, timeout=60)
         walks = [synthetic_walk(frames, fps=fps, phase0=0.1 * i) for i in range(n)]
         refstyle = m.Style(kind="reference", positions=synthetic_walk(90, fps=30.0, phase0=1.0), fps=30.0)
-        kw = {"mode": mode, "hop": cfg.hop, "lookahead": cfg.lookahead} if mode == "stream" else {}
+        kw = {"mode": mode, "hop": hop, "lookahead": look} if mode == "stream" else {}
         for i in range(n):
             c.open_stream(f"b{i}", fps=fps, style=refstyle, target="tall", **kw)
         sends: dict[str, list[float]] = {f"b{i}": [] for i in range(n)}
         got: dict[str, list] = {f"b{i}": [] for i in range(n)}
+        arrivals: dict[str, list] = {f"b{i}": [] for i in range(n)}  # (monotonic time, frames)
         lat: list[float] = []
         closed = set()
 
-        def take(msg, now, got=got, sends=sends, lat=lat, closed=closed):
+        def take(msg, now, got=got, sends=sends, lat=lat, closed=closed, arrivals=arrivals):
             if isinstance(msg, m.Frames):
                 got[msg.stream].append(msg)
+                arrivals[msg.stream].append((time.monotonic(), msg))
                 ts = sends[msg.stream]
                 k = int(np.searchsorted(ts, msg.timings["recv"], side="right")) - 1
                 lat.append(now - ts[max(k, 0)])
@@ -273,16 +307,34 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str) -> None:
         intact = all(len(got[k]) and np.array_equal(np.concatenate([f.frame_index for f in got[k]]),
                                                     np.arange(expected)) for k in got)
         stats_ok = len(closed) == n
+        # all-in: from the wall-clock send of a source frame to the play-out of the output frame that
+        # answers it by a paced client (60 Hz jitter buffer), every frame of every stream
+        allin = []
+        mono_off = time.time() - time.monotonic()
+        for sid in got:
+            play = played_at(arrivals[sid])
+            for f in got[sid]:
+                for fi, src in zip(f.frame_index, f.source_frame, strict=True):
+                    if int(fi) in play and int(src) // 3 < len(sends[sid]):
+                        allin.append(play[int(fi)] + mono_off - sends[sid][int(src) // 3])
         c.close()
         w.stop()
         w.join()
-        res[label] = (np.percentile(lat, 50), np.percentile(lat, 99), intact and stats_ok, behind)
-    (o50, o99, ok, behind), (n50, n99, nok, _) = res["ours"], res["naive"]
+        res[name] = (np.percentile(lat, 50), np.percentile(lat, 99), intact and stats_ok, behind,
+                     np.percentile(allin, 50) if allin else float("nan"),
+                     np.percentile(allin, 99) if allin else float("nan"))
+    (o50, o99, ok, behind, a50, a99), (n50, n99, nok, _, b50, b99) = res["ours"], res["naive"]
     if mode == "chunk" and not ok:
         report.ok = False
+    what = label or f"{mode} mode"
+    if mode == "stream":
+        what += f" (hop {hop}, lookahead {look})"
     note = f"{n} streams x {secs:g} s at 30 fps; no drop/reorder: {ok} (naive {nok}); sender lag {behind:.2f} s"
-    report.add(f"end-to-end latency p50, {mode} mode", o50 * 1e3, n50 * 1e3, "ms", note)
-    report.add(f"end-to-end latency p99, {mode} mode", o99 * 1e3, n99 * 1e3, "ms", "")
+    report.add(f"end-to-end latency p50, {what}", o50 * 1e3, n50 * 1e3, "ms", note)
+    report.add(f"end-to-end latency p99, {what}", o99 * 1e3, n99 * 1e3, "ms", "")
+    report.add(f"all-in latency p50 (source frame sent -> played by a 60 Hz paced client), {what}", a50 * 1e3,
+               b50 * 1e3, "ms", f"algorithmic part: {(hop + look) / 20 * 1000 if mode == 'stream' else 9800:.0f} ms")
+    report.add(f"all-in latency p99, {what}", a99 * 1e3, b99 * 1e3, "ms", "")
 
 
 def rss_mib(pid: int | str = "self") -> float:
@@ -391,6 +443,7 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> BenchReport:
     capacity(st, report, cfg)
     sockets(st, report, cfg, "chunk")
     sockets(st, report, cfg, "stream")
+    sockets(st, report, cfg, "stream", cfg.live_hop, cfg.live_lookahead, "live")
     tradeoff(st, report, cfg)
     vmc_pacing(st, report, cfg)
     report.rows.insert(0, {"what": "machine", "ours": machine, "naive": st.checkpoint_id, "ratio": None,

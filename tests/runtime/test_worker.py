@@ -455,3 +455,25 @@ def test_hostile_but_well_formed_streams_fail_alone(st, walk):
             list(c.frames("huge"))
         assert e.value.code == "input_mismatch" and e.value.error.fatal
         c.close()
+
+
+def test_played_at_replays_arrivals_through_the_paced_client():
+    from morphostyle.runtime.bench import played_at
+
+    def frames(first: int, n: int) -> m.Frames:
+        idx = np.arange(first, first + n, dtype=np.int64)
+        rot = np.zeros((n, 22, 4), np.float32)
+        rot[..., 0] = 1.0
+        return m.Frames(stream="s", frame_index=idx, source_frame=idx, positions=np.zeros((n, 22, 3), np.float32),
+                        rotations=rot, root=np.zeros((n, 3), np.float32), heading=np.zeros(n, np.float32),
+                        timings={})
+
+    arrivals = [(10.0 + 0.2 * k, frames(4 * k, 4)) for k in range(20)]  # hop 4 every 0.2 s
+    play = played_at(arrivals)
+    assert sorted(play) == list(range(80))  # every frame played once
+    t = np.array([play[f] for f in range(80)])
+    assert np.all(np.diff(t) >= 0)
+    for at, msg in arrivals:
+        assert all(play[int(f)] >= at - 1e-9 for f in msg.frame_index)  # never before it arrived
+    steady = np.diff(t[8:])  # 20 fps frames played 1/20 s apart (to the 60 Hz sampling grid)
+    assert np.all(np.abs(steady - 0.05) < 1 / 60 + 1e-9)
