@@ -26,6 +26,7 @@ from morphostyle.protocol.client import Client
 RUN_S = 24.0
 WARM_S = 10.0
 PUB_HWM_FRAMES = 1024
+LEAD_FRAMES = 3 * 196  # source frames a stream may be ahead of its output
 
 
 def free_port() -> int:
@@ -81,6 +82,8 @@ def test_two_stalled_subscribers_do_not_grow_the_worker():
             open_one()
         t0 = time.monotonic()
         rss_warm = None
+        got: dict[str, int] = {}  # output frames per stream (flow control: the worker's own input queues
+        # must not grow with a slow machine, or RSS growth would measure them instead of the PUB queues)
         while time.monotonic() - t0 < RUN_S:
             for sid in list(streams):
                 i = streams[sid]
@@ -89,11 +92,14 @@ def test_two_stalled_subscribers_do_not_grow_the_worker():
                     del streams[sid]
                     open_one()
                     continue
+                if i - got.get(sid, 0) > LEAD_FRAMES:
+                    continue
                 c.send_window(sid, positions=walk[i : i + 98])
                 streams[sid] = i + 98
             while (msg := c.recv(0.02)) is not None:
                 if isinstance(msg, m.Frames):
                     frames_out += len(msg.frame_index)
+                    got[msg.stream] = got.get(msg.stream, 0) + len(msg.frame_index)
                 elif isinstance(msg, m.Error):
                     errors.append(msg.code)
             if rss_warm is None and time.monotonic() - t0 > WARM_S:
