@@ -122,9 +122,12 @@ class ClientCore:
         return m.Hello(client=self.name, msg_id=self.msg_id())
 
     def open_msg(self, stream: str, *, source: m.Source | None = None, fps: float = FPS,
-                 target: Any = "neutral", style: Any = "proud", alpha: float = 0.5, caption: str | None = None,
+                 target: Any = "neutral", style: Any = "proud", alpha: float | None = None, caption: str | None = None,
                  mode: str = "chunk", hop: int | None = None, lookahead: int | None = None) -> m.OpenStream:
         self.next_frame[stream] = 0
+        if alpha is None:  # the worker's model default (welcome.alpha_default, 1.2), else the protocol's 0.5
+            alpha = self.welcome.alpha_default if self.welcome is not None and self.welcome.alpha_default is not None \
+                else 0.5
         return m.OpenStream(stream=stream, source=source or m.Source(kind="canonical"), fps=fps,
                             target=target_of(target), style=style_of(style), alpha=alpha, caption=caption,
                             mode=mode, hop=hop, lookahead=lookahead, msg_id=self.msg_id())

@@ -202,6 +202,7 @@ class Welcome(Message):
     fps: float = spec(Float(0.0, C.MAX_FPS, lo_open=True), C.CANONICAL_FPS)  # output frame rate
     heartbeat_s: float = spec(Float(0.0, 3600.0, lo_open=True), 5.0)  # send a heartbeat at least this often
     pub_endpoint: str | None = spec(Opt(Str("text")), None)  # where the PUB socket is bound
+    alpha_default: float | None = spec(Opt(Float(0.0, C.ALPHA_MAX)), None)  # the model's default strength (1.2)
 
 
 @wire_dataclass
@@ -439,6 +440,7 @@ def same(a: Any, b: Any) -> bool:
 ADDED_IN: dict[tuple[int, int], dict[str, tuple[str, ...]]] = {
     (1, 1): {"welcome": ("rig_joints", "beta_dim"), "stream_opened": ("rest_offsets", "parents"),
              "frames": ("rest_offsets",), "ack": ("rest_offsets",)},
+    (1, 2): {"welcome": ("alpha_default",)},
 }
 CODES_ADDED_IN: dict[tuple[int, int], dict[str, str]] = {  # new code -> the older code that says the most
     (1, 1): {"hello_required": "unexpected_type", "hello_repeated": "unexpected_type", "joint_order": "input_mismatch"},
@@ -449,8 +451,6 @@ CODES_ADDED_IN: dict[tuple[int, int], dict[str, str]] = {  # new code -> the old
 def for_version(msg: Message, version: str) -> Message:
     """``msg`` as a peer speaking ``version`` (same major, a minor <= ours) may receive it: the header
     version set to it, fields and error codes of later minors left out (codes: the nearest older one)."""
-    if msg.version == version:
-        return msg
     major, minor = (int(x) for x in version.split("."))
     changes: dict[str, Any] = {}
     for (ma, mi), added in ADDED_IN.items():
@@ -460,6 +460,10 @@ def for_version(msg: Message, version: str) -> Message:
     for (ma, mi), codes in CODES_ADDED_IN.items():
         if ma == major and mi > minor and code in codes:
             changes["code"] = codes[code]
+    changes = {k: v for k, v in changes.items()  # only the fields actually set and the codes that change
+               if (getattr(msg, k) is not None if v is None else getattr(msg, k) != v)}
+    if msg.version == version and not changes:
+        return msg
     out = copy.copy(msg)
     object.__setattr__(out, "version", version)
     for name, value in changes.items():

@@ -217,7 +217,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, help="output .bvh or .npz")
     p.add_argument("--style", default="proud")
     p.add_argument("--body", default="neutral", help="body preset or description")
-    p.add_argument("--alpha", type=float, default=0.5)
+    p.add_argument("--alpha", type=float, default=None,
+                   help="stylisation strength in [0, 2] (default: the worker's model default, welcome.alpha_default)")
     p.add_argument("--caption", default=None)
     p.add_argument("--mode", choices=("chunk", "stream"), default="chunk")
     p.add_argument("--hop", type=int, default=None)

@@ -26,7 +26,7 @@ class PlayConfig:
     endpoint: str = "tcp://127.0.0.1:5555"  # the worker's ROUTER
     style: str = "proud"  # a style preset
     body: str = "neutral"  # a body preset or a description
-    alpha: float = 0.5  # stylisation strength
+    alpha: float | None = None  # stylisation strength (None: the worker's model default, welcome.alpha_default)
     caption: str | None = None  # routing caption
     mode: str = "chunk"  # chunk | stream
     hop: int | None = None  # stream mode

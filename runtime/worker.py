@@ -448,7 +448,7 @@ class Worker:
             style_presets=self.stylizer.style_presets, body_presets=self.stylizer.body_presets, rigs=BUILTIN_RIGS,
             rig_joints={r: rig_joint_names(r) for r in BUILTIN_RIGS}, beta_dim=BETA_DIM, chunk_frames=CHUNK, fps=FPS,
             heartbeat_s=self.config.heartbeat_s, pub_endpoint=self.pub_endpoint,
-            reply_to=msg.msg_id))
+            alpha_default=self.stylizer.default_alpha, reply_to=msg.msg_id))
         self.log.info("hello", client=msg.client, protocol=version)
 
     def _on_open(self, conn: Connection, msg: m.OpenStream, now: float) -> None:

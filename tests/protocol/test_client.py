@@ -191,3 +191,32 @@ def test_a_1_0_peer_gets_1_0_messages():
     err = m.for_version(m.Error(code="joint_order", message="x"), "1.0")
     assert err.code == "input_mismatch"
     assert m.for_version(welcome, m.Welcome.__dataclass_fields__["version"].default) is welcome
+
+
+def test_welcome_names_the_models_default_alpha_and_the_client_uses_it(walk):
+    """1.2: ``welcome.alpha_default`` is the worker's model default; ``open_stream`` without ``alpha`` sends it
+    (the frames equal a stream opened with that alpha, not with the protocol's 0.5); a 1.1 peer is not told."""
+    from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
+    from morphostyle.runtime.config import WorkerConfig
+    from morphostyle.runtime.log import JsonLog
+    from morphostyle.runtime.worker import Worker
+
+    w = Worker(Stylizer.untrained(seed=0, config=StylizerConfig(default_alpha=1.25)),
+               WorkerConfig(bind="tcp://127.0.0.1:0", pub=None), log=JsonLog.null()).run_in_thread()
+    try:
+        out = {}
+        with Client(w.endpoint, timeout=60) as c:
+            assert c.welcome.alpha_default == 1.25
+            for sid, kw in (("implicit", {}), ("explicit", {"alpha": 1.25}), ("half", {"alpha": 0.5})):
+                c.open_stream(sid, fps=30.0, **kw)
+                c.send_window(sid, positions=walk[:200])
+                c.close_stream(sid)
+                out[sid] = collect(list(c.frames(sid, timeout=60)))["positions"]
+        np.testing.assert_array_equal(out["implicit"], out["explicit"])
+        assert not np.allclose(out["implicit"], out["half"])
+        with Client(w.endpoint, timeout=60, hello=False) as old:
+            welcome = old.request(m.Hello(client="old", msg_id=old.msg_id(), version="1.1"), m.Welcome)
+            assert welcome.protocol == "1.1" and welcome.alpha_default is None
+    finally:
+        w.stop()
+        w.join()
