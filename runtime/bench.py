@@ -246,7 +246,7 @@ def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0) -> dic
 
 
 def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | None = None,
-            look: int | None = None, label: str | None = None) -> None:
+            look: int | None = None, label: str | None = None, window: int = 3) -> None:
     from morphostyle.protocol.client import Client
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
@@ -286,13 +286,13 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
                 closed.add(msg.stream)
 
         t0 = time.time()
-        for i in range(0, frames, 3):
-            delay = t0 + (i + 2) / fps - time.time()
+        for i in range(0, frames, window):
+            delay = t0 + (i + window - 1) / fps - time.time()
             if delay > 0:
                 time.sleep(delay)
             for s in range(n):
                 sends[f"b{s}"].append(time.time())
-                c.send_window(f"b{s}", positions=walks[s][i : i + 3])
+                c.send_window(f"b{s}", positions=walks[s][i : i + window])
             while (msg := c.recv(0)) is not None:
                 take(msg, time.time())
         behind = time.time() - (t0 + frames / fps)
@@ -315,8 +315,8 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
             play = played_at(arrivals[sid])
             for f in got[sid]:
                 for fi, src in zip(f.frame_index, f.source_frame, strict=True):
-                    if int(fi) in play and int(src) // 3 < len(sends[sid]):
-                        allin.append(play[int(fi)] + mono_off - sends[sid][int(src) // 3])
+                    if int(fi) in play and int(src) // window < len(sends[sid]):
+                        allin.append(play[int(fi)] + mono_off - sends[sid][int(src) // window])
         c.close()
         w.stop()
         w.join()
@@ -328,7 +328,7 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
         report.ok = False
     what = label or f"{mode} mode"
     if mode == "stream":
-        what += f" (hop {hop}, lookahead {look})"
+        what += f" (hop {hop}, lookahead {look}, windows of {window} source frames)"
     note = f"{n} streams x {secs:g} s at 30 fps; no drop/reorder: {ok} (naive {nok}); sender lag {behind:.2f} s"
     report.add(f"end-to-end latency p50, {what}", o50 * 1e3, n50 * 1e3, "ms", note)
     report.add(f"end-to-end latency p99, {what}", o99 * 1e3, n99 * 1e3, "ms", "")
