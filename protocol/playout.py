@@ -13,7 +13,9 @@ buffer adds; ``delay_s`` reports the last message's.
 When the stream runs dry (the next frame is late), the pose holds on the newest frame and the clock
 waits for it, plus ``grow_s`` of margin for the next burst; the pose never goes back in time. When
 frames come faster than they play, so that a message would wait more than ``max_delay_s``, the clock
-jumps forward (``skips``): the added latency stays bounded. ``underruns`` counts the samples that
+jumps forward (``skips``): the added latency stays bounded. And when every message of the last four
+seconds waited more than twice ``grow_s``, the clock runs 3 % fast until that surplus is gone, so a delay
+learnt from one late burst does not stay for good. ``underruns`` counts the samples that
 found the buffer dry.
 
 Conventions (those of the wire, SPEC.md section 1): positions and root in metres, Y up; rotations are
@@ -24,6 +26,7 @@ seconds of an injected clock (``time.monotonic`` by default in the callers); not
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +41,9 @@ class PlayoutConfig:
     delay_s: float = 0.1  # delay of the first frame after its arrival (the added latency at the start)
     max_delay_s: float = 1.5  # no message waits longer than this: frames further ahead make the clock jump
     grow_s: float = 0.05  # after running dry the clock waits this much longer than the late frame
+    catch_up: float = 0.03  # when every message of the last ``catch_up_window_s`` waited more than 2 grow_s,
+    # the clock runs this much faster (3 %: not visible) until the surplus is gone
+    catch_up_window_s: float = 4.0
     fps: float = float(FPS)  # rate of the frames' frame_index (the worker's output rate)
     max_frames: int = 4096  # frames kept at most (the oldest go first)
 
@@ -91,6 +97,10 @@ class Playout:
         self.rest_offsets: np.ndarray | None = None
         self.final = False  # the stream's last frames are in: no underrun after them
         self.last_frame = -np.inf  # the frame last sampled: the pose never goes back
+        self.lags: deque[tuple[float, float]] = deque()  # (arrival, wait + shed before it) of recent messages
+        self.surplus = 0.0  # seconds of delay the clock may still shed (catch-up)
+        self.shed = 0.0  # seconds shed so far (a message's wait shrinks by what is shed after it)
+        self.last_sample: float | None = None
         self.underruns = 0
         self.skips = 0
         self.samples = 0
@@ -128,6 +138,11 @@ class Playout:
             lag = self.cfg.max_delay_s
             self.skips += 1
         self.delay_s = max(lag, 0.0)
+        self.lags.append((now, lag + self.shed))
+        while self.lags and self.lags[0][0] < now - self.cfg.catch_up_window_s:
+            self.lags.popleft()
+        if self.lags[0][0] <= now - self.cfg.catch_up_window_s / 2:  # a window's worth of messages seen
+            self.surplus = max(min(w for _, w in self.lags) - self.shed - 2 * self.cfg.grow_s, 0.0)
 
     def end(self) -> None:
         """The stream ended (closed, or a fatal error) without a final frames message: no more frames."""
@@ -151,6 +166,13 @@ class Playout:
         if f < self.index[0] and self.samples == 0:
             return None
         self.samples += 1
+        if self.last_sample is not None and self.surplus > 0:  # run a little fast to shed surplus delay
+            shift = min(self.surplus, self.cfg.catch_up * (now - self.last_sample))
+            self.anchor -= shift
+            self.surplus -= shift
+            self.shed += shift
+            f = (now - self.anchor) * self.cfg.fps
+        self.last_sample = now
         last = self.index[-1]
         if f > last and not self.final:  # dry: hold the newest frame; the clock waits for the next one
             self.anchor = now - last / self.cfg.fps + self.cfg.grow_s

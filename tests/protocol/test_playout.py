@@ -51,11 +51,13 @@ def test_bursts_of_ten_frames_play_at_a_steady_sixty_hertz_and_a_late_burst_only
     assert np.all(np.diff(fr) >= 0)  # never back in time
     late = times > 3.5  # after the late burst
     steps = np.diff(fr)[late[1:]]
-    np.testing.assert_allclose(steps, 20 / 60, atol=1e-6)  # one third of a 20 fps frame per 60 Hz sample
+    # one third of a 20 fps frame per 60 Hz sample, or up to 3 % more while the clock sheds surplus delay
+    assert np.all(steps >= 20 / 60 - 1e-9) and np.all(steps <= 20 / 60 * 1.03 + 1e-9)
+    assert np.any(steps > 20 / 60 * 1.01)  # it did catch up
     assert not any(np.array(held)[late])
-    # the buffer learnt the late burst: each burst now waits about 0.1 + 0.3 + 0.05 s before its first
-    # frame plays (its last frame 0.45 s more), and it stays below max_delay_s
-    assert 0.25 < p.delay_s < 0.5
+    # the late burst taught the buffer about 0.1 + 0.3 + 0.05 s of delay; catching up shed it again, down
+    # to the margin the latest recent burst needs
+    assert 0.0 < p.delay_s < 0.2
     assert p.underruns > 0 and any(held)  # the late burst ran the buffer dry: the pose held, then went on
 
 
