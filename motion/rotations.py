@@ -27,11 +27,24 @@ except ImportError:  # pragma: no cover - exercised only on numpy-only installs
 
 Array = Any  # numpy.ndarray or torch.Tensor
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of (..., 3) vectors with the same arithmetic (a1 b2 - a2 b1, ...), without its
+    axis handling: the per-joint loops of FK and IK call it tens of thousands of times per second."""
+    a, b = np.asarray(a), np.asarray(b)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 _NP = SimpleNamespace(
     stack=lambda xs, dim: np.stack(xs, axis=dim),
     cat=lambda xs, dim: np.concatenate(xs, axis=dim),
     sqrt=np.sqrt, sin=np.sin, cos=np.cos, atan2=np.arctan2, abs=np.abs,
-    cross=lambda a, b: np.cross(a, b),
+    cross=_cross,
     clip=np.clip,
     where=np.where,
     norm=lambda x, keepdim=True: np.linalg.norm(x, axis=-1, keepdims=keepdim),
@@ -95,6 +108,14 @@ def qmul(a: Array, b: Array) -> Array:
     ns = _ns(a)
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    if ns is _NP and not isinstance(b, torch.Tensor if torch is not None else ()):  # numpy: no stack (hot loop)
+        a, b = np.asarray(a), np.asarray(b)
+        out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))
+        out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+        out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+        out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+        out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+        return out
     return ns.stack(
         [
             aw * bw - ax * bx - ay * by - az * bz,

@@ -126,7 +126,7 @@ def chunk_latency(st, report: BenchReport, reps: int) -> None:
 
 
 def simulate(st, n: int, seconds: float, mode: str, batched: bool, cached: bool, hop: int, look: int,
-             fps: float = 30.0) -> tuple[float, dict[str, np.ndarray]]:
+             fps: float = 30.0, stream_window: int | None = None) -> tuple[float, dict[str, np.ndarray]]:
     """Compute seconds for n streams of ``seconds`` of 30 fps motion through the pipelines; the first
     stream's output positions."""
     from morphostyle.protocol.messages import Source, Style, Target
@@ -142,7 +142,8 @@ def simulate(st, n: int, seconds: float, mode: str, batched: bool, cached: bool,
     bid, body = bodies.resolve(Target(kind="preset", name="tall"))
     pipes = [StreamPipeline(f"s{i}", SourceConverter(Source(kind="canonical")), fps, Params(ref, bid, body, 0.5),
                             mode=mode, hop=hop if mode == "stream" else None,
-                            lookahead=look if mode == "stream" else None) for i in range(n)]
+                            lookahead=look if mode == "stream" else None,
+                            **({"stream_window": stream_window} if stream_window else {})) for i in range(n)]
     pending: deque = deque()
     out: list = []
     max_batch = 32 if batched else 1

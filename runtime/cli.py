@@ -195,7 +195,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--untrained", action="store_true", help="a randomly initialised model (before training)")
     p.add_argument("--weights", default=None,
                    help="a folder of checkpoints (style + presets, optionally a backbone; the rest from the shipped "
-                        "weights), e.g. a low-latency model trained by scripts/train_live.sh")
+                        "weights), or a shipped variant by name (e.g. paper-design, the paper's design of the "
+                        "style branch)")
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
     p.add_argument("--max-batch", type=int, default=32, help="model windows per forward pass")
     p.add_argument("--heartbeat", type=float, default=5.0, help="heartbeat interval declared in welcome (s)")

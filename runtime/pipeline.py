@@ -122,14 +122,15 @@ class StreamPipeline:
 
     def __init__(self, stream: str, converter: SourceConverter, fps: float, params: Params, *,
                  mode: str = "chunk", hop: int | None = None, lookahead: int | None = None, overlap: int = 32,
-                 past_context: int = 64, max_queue_frames: int = 4096, finish: W.FinishConfig | None = None) -> None:
+                 past_context: int = 64, max_queue_frames: int = 4096, finish: W.FinishConfig | None = None,
+                 stream_window: int = CHUNK) -> None:
         self.stream = stream
         self.converter = converter
         self.fps = float(fps)
         self.mode = mode
         self.overlap = overlap if mode == "chunk" else 0
         self.plan = (W.WindowPlan.chunked(overlap, CHUNK) if mode == "chunk" else
-                     W.WindowPlan.streaming(int(hop), int(lookahead), CHUNK))  # type: ignore[arg-type]
+                     W.WindowPlan.streaming(int(hop), int(lookahead), stream_window))  # type: ignore[arg-type]
         self.hop = self.plan.hop  # rows emitted per job
         self.lookahead = self.plan.lookahead
         self.past_context = past_context

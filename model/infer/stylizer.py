@@ -156,6 +156,8 @@ class Stylizer:
         from morphostyle.model.checkpoint import load_module, read_checkpoint
 
         weights, base = Path(weights), Path(base)
+        if not weights.is_dir() and len(weights.parts) == 1 and (WEIGHTS_DIR / weights).is_dir():
+            weights = WEIGHTS_DIR / weights  # a shipped variant by name, e.g. "paper-design"
         own = ["style.safetensors", "presets.safetensors"]
         missing = [n for n in own if not (weights / n).is_file()]
         frozen = {n: cls.resolve_checkpoint(weights, n, base)
