@@ -155,3 +155,10 @@ def test_ablation_checkpoints_differ_from_the_shipped_one_by_their_change_only(s
         assert [d for d in diff(reference.config, ck.config) if not d.startswith("name:")] == expected, name
         assert ck.extra.get("steps") == reference.extra.get("steps"), name
         assert Stylizer.load(root / name).presets.keys() == stylizer.presets.keys(), name
+
+
+def test_a_shipped_variant_loads_by_its_name():
+    by_name = Stylizer.load("paper-design")
+    by_path = Stylizer.load(WEIGHTS_DIR / "paper-design")
+    assert by_name.checkpoint_id == by_path.checkpoint_id
+    assert by_name.checkpoint_id != Stylizer.load().checkpoint_id  # not the default branch
