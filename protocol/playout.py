@@ -100,6 +100,7 @@ class Playout:
         self.lags: deque[tuple[float, float]] = deque()  # (arrival, wait + shed before it) of recent messages
         self.surplus = 0.0  # seconds of delay the clock may still shed (catch-up)
         self.shed = 0.0  # seconds shed so far (a message's wait shrinks by what is shed after it)
+        self.waits: deque[float] = deque(maxlen=4096)  # every recent message's wait, for stats()
         self.last_sample: float | None = None
         self.underruns = 0
         self.skips = 0
@@ -138,6 +139,7 @@ class Playout:
             lag = self.cfg.max_delay_s
             self.skips += 1
         self.delay_s = max(lag, 0.0)
+        self.waits.append(self.delay_s)
         self.lags.append((now, lag + self.shed))
         while self.lags and self.lags[0][0] < now - self.cfg.catch_up_window_s:
             self.lags.popleft()
@@ -203,6 +205,10 @@ class Playout:
         self.root, self.heading = self.root[n:], self.heading[n:]
 
     def stats(self) -> dict:
-        """Delay added (seconds), samples, underruns (held samples), clock jumps, frames buffered."""
-        return {"delay_s": round(self.delay_s, 4), "samples": self.samples, "underruns": self.underruns,
+        """The delay added (median and largest wait of a message before its first frame played, and the
+        last one's; seconds), samples, underruns (samples that found the buffer dry), clock jumps, frames
+        buffered."""
+        waits = np.asarray(self.waits) if self.waits else np.zeros(1)
+        return {"delay_s": round(float(np.median(waits)), 4), "delay_max_s": round(float(waits.max()), 4),
+                "delay_last_s": round(self.delay_s, 4), "samples": self.samples, "underruns": self.underruns,
                 "skips": self.skips, "buffered": int(self.index.size)}

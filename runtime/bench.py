@@ -524,8 +524,9 @@ def vmc_pacing(st, report: BenchReport, cfg: BenchConfig) -> None:
 
     ours, naive = gaps(rx[60]), gaps(rx[0])
     note = (f"{secs:g} s stream mode hop {hop} lookahead {look}; paced 60 Hz: {len(rx[60])} bundles, "
-            f"buffer delay {stats.get('delay_s', float('nan')) * 1000:.0f} ms, {stats.get('underruns', 0)} held "
-            f"samples; naive: one per frame, {len(rx[0])} bundles")
+            f"buffer delay median {stats.get('delay_s', float('nan')) * 1000:.0f} ms (largest "
+            f"{stats.get('delay_max_s', float('nan')) * 1000:.0f} ms), {stats.get('underruns', 0)} samples found it "
+            f"dry; naive: one per frame, {len(rx[0])} bundles")
     report.add("VMC: largest gap between bundles", float(ours.max()), float(naive.max()), "ms", note)
     report.add("VMC: 99th-percentile gap between bundles", float(np.percentile(ours, 99)),
                float(np.percentile(naive, 99)), "ms", "")
