@@ -15,9 +15,9 @@ trained weights exist: the same compute as the trained one):
 4. chunk vs stream mode on the same input: latency by construction and the stream output's distance
    from the chunk output (mean per-joint position error) and its jitter (mean joint acceleration);
 5. VMC pacing: one stream-mode stream at the performer's 30 fps through the worker's PUB socket to
-   two VMC bridges with real UDP receivers, the paced one (60 Hz, ``protocol/playout.py``) beside the
-   naive one (a bundle per frame as it arrives): the largest and the 99th-percentile gap between
-   bundles, and the delay the jitter buffer adds.
+   two ``morphostyle vmc`` processes with real UDP receivers (kernel receive timestamps), the paced one
+   (60 Hz, ``protocol/playout.py``) beside the naive one (a bundle per frame as it arrives): the largest
+   and the 99th-percentile gap between bundles, and the delay the jitter buffer adds.
 
 ``run_soak`` (``morphostyle bench --soak``) is a long run instead: many streams at their native rate,
 reporting lost and reordered frames, errors, and resident memory after warm-up and at the end.
@@ -452,14 +452,58 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> BenchReport:
     return report
 
 
-def vmc_pacing(st, report: BenchReport, cfg: BenchConfig) -> None:
+SO_TIMESTAMP = getattr(__import__("socket"), "SO_TIMESTAMP", 29)  # Linux: kernel receive time of a datagram
+
+
+def udp_receiver(times: list[float], stop: threading.Event):
+    """A UDP socket on 127.0.0.1 and a thread appending each datagram's arrival time to ``times``: the
+    kernel's receive timestamp (SO_TIMESTAMP) where the platform gives one, so that the receiving thread's
+    own scheduling does not show as a gap; else the time it was read."""
     import socket
+    import struct
+
+    u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    u.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    try:
+        u.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMP, 1)
+        kernel = True
+    except OSError:  # pragma: no cover - other platforms
+        kernel = False
+    u.bind(("127.0.0.1", 0))
+    u.settimeout(0.2)
+
+    def run() -> None:
+        while not stop.is_set():
+            try:
+                _, anc, _, _ = u.recvmsg(65536, socket.CMSG_SPACE(16))
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            t = time.time()
+            for level, kind, data in anc:
+                if kernel and level == socket.SOL_SOCKET and kind == SO_TIMESTAMP and len(data) >= 16:
+                    sec, usec = struct.unpack("qq", data[:16])
+                    t = sec + usec * 1e-6
+            times.append(t)
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return u, th
+
+
+def vmc_pacing(st, report: BenchReport, cfg: BenchConfig) -> None:
+    """Two ``morphostyle vmc`` processes (paced at 60 Hz, and one bundle per frame) on the PUB socket of a
+    worker in this process, one stream-mode stream at the performer's rate, and kernel-timestamped UDP
+    receivers: the gaps between bundles each receiver saw."""
+    import json
+    import subprocess
+    import sys
 
     from morphostyle.protocol.client import Client
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
     from morphostyle.runtime.synth import synthetic_walk
-    from morphostyle.runtime.vmc import VmcBridge
     from morphostyle.runtime.worker import Worker
 
     secs = 5.0 if cfg.quick else cfg.vmc_seconds
@@ -467,33 +511,21 @@ def vmc_pacing(st, report: BenchReport, cfg: BenchConfig) -> None:
     walk = synthetic_walk(int(secs * 30), fps=30.0)
     w = Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub="tcp://127.0.0.1:0"),
                log=JsonLog(stream=None)).run_in_thread()
-    rx: dict[int, list[float]] = {}
-    socks, bridges, threads = [], [], []
-    done = threading.Event()
-
-    def receive(sock, times) -> None:
-        while not done.is_set():
-            try:
-                sock.recvfrom(65536)
-                times.append(time.monotonic())
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-
+    rx: dict[int, list[float]] = {60: [], 0: []}
+    stop = threading.Event()
+    socks, threads, procs = [], [], {}
+    stats: dict = {}
     try:
-        for rate in (60.0, 0.0):
-            u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            u.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-            u.bind(("127.0.0.1", 0))
-            u.settimeout(0.2)
+        for rate in (60, 0):
+            u, th = udp_receiver(rx[rate], stop)
             socks.append(u)
-            rx[int(rate)] = []
-            t = threading.Thread(target=receive, args=(u, rx[int(rate)]), daemon=True)
-            t.start()
-            threads.append(t)
-            bridges.append(VmcBridge(w.pub_endpoint, "127.0.0.1", u.getsockname()[1], stream="vmc", rate=rate)
-                           .run_in_thread())
+            threads.append(th)
+            procs[rate] = subprocess.Popen(
+                [sys.executable, "-m", "morphostyle", "vmc", "--pub", w.pub_endpoint, "--stream", "vmc",
+                 "--osc", f"127.0.0.1:{u.getsockname()[1]}", "--rate", str(rate), "--duration", str(secs + 12)],
+                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        for proc in procs.values():
+            proc.stdout.readline()  # {"event": "bridging"}
         time.sleep(1.0)  # subscriptions reach the PUB socket
         with Client(w.endpoint, timeout=60) as c:
             c.open_stream("vmc", fps=30.0, mode="stream", hop=hop, lookahead=look)
@@ -503,15 +535,16 @@ def vmc_pacing(st, report: BenchReport, cfg: BenchConfig) -> None:
                 c.send_window("vmc", positions=walk[i : i + 3])
             c.close_stream("vmc")
             list(c.frames("vmc"))
-        deadline = time.monotonic() + 10
-        while "vmc" not in bridges[0].finished and time.monotonic() < deadline:
-            time.sleep(0.05)
-        stats = bridges[0].playout_stats().get("vmc", {})
+        for rate, proc in procs.items():
+            out, _ = proc.communicate(timeout=secs + 60)
+            last = out.strip().splitlines()[-1] if out.strip() else "{}"
+            if rate == 60:
+                stats = json.loads(last).get("playout", {}).get("vmc", {})
     finally:
-        done.set()
-        for b in bridges:
-            b.stop()
-            b.join()
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+        stop.set()
         for t in threads:
             t.join(1)
         for u in socks:
@@ -523,7 +556,8 @@ def vmc_pacing(st, report: BenchReport, cfg: BenchConfig) -> None:
         return np.diff(np.asarray(times)) * 1000 if len(times) > 1 else np.array([np.nan])  # (n - 1,) ms
 
     ours, naive = gaps(rx[60]), gaps(rx[0])
-    note = (f"{secs:g} s stream mode hop {hop} lookahead {look}; paced 60 Hz: {len(rx[60])} bundles, "
+    note = (f"{secs:g} s stream mode hop {hop} lookahead {look}, bridges as processes, kernel receive times; "
+            f"paced 60 Hz: {len(rx[60])} bundles, "
             f"buffer delay median {stats.get('delay_s', float('nan')) * 1000:.0f} ms (largest "
             f"{stats.get('delay_max_s', float('nan')) * 1000:.0f} ms), {stats.get('underruns', 0)} samples found it "
             f"dry; naive: one per frame, {len(rx[0])} bundles")
