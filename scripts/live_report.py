@@ -40,6 +40,15 @@ def distances(st, seconds: float) -> list[dict]:
     return rows
 
 
+def table(head: list[str], rows: list[list]) -> None:
+    """Print a Markdown table (and a blank line)."""
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for row in rows:
+        print("| " + " | ".join(str(x) for x in row) + " |")
+    print()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--live", required=True, help="the low-latency model's checkpoint folder")
@@ -55,19 +64,13 @@ def main() -> int:
             sockets(st, report, BenchConfig(streams=args.streams, seconds=10.0), "stream", hop, look, name, window)
         out[name] = {"checkpoint": st.checkpoint_id, "causal": st.model.cfg.backbone.padding == "causal",
                      "distances": distances(st, args.seconds), "sockets": report.rows}
-    print("| model | hop | lookahead | latency by construction | vs chunk mode | root-aligned | jitter |")
-    print("|---|---|---|---|---|---|---|")
-    for name, r in out.items():
-        for d in r["distances"]:
-            print(f"| {name} | {d['hop']} | {d['lookahead']} | {d['latency_ms']:.0f} ms | {d['vs_chunk_cm']:.1f} cm | "
-                  f"{d['vs_chunk_root_aligned_cm']:.1f} cm | {d['jitter_mm']:.2f} mm/frame^2 |")
-    print()
-    print("| model | measurement | ours | naive | note |")
-    print("|---|---|---|---|---|")
-    for name, r in out.items():
-        for row in r["sockets"]:
-            print(f"| {name} | {row['what']} | {row['ours']:.0f} {row['unit']} | {row['naive']:.0f} {row['unit']} | "
-                  f"{row['note']} |")
+    table(["model", "hop", "lookahead", "latency by construction", "vs chunk mode", "root-aligned", "jitter"],
+          [[name, d["hop"], d["lookahead"], f"{d['latency_ms']:.0f} ms", f"{d['vs_chunk_cm']:.1f} cm",
+            f"{d['vs_chunk_root_aligned_cm']:.1f} cm", f"{d['jitter_mm']:.2f} mm/frame^2"]
+           for name, r in out.items() for d in r["distances"]])
+    table(["model", "measurement", "ours", "naive", "note"],
+          [[name, row["what"], f"{row['ours']:.0f} {row['unit']}", f"{row['naive']:.0f} {row['unit']}", row["note"]]
+           for name, r in out.items() for row in r["sockets"]])
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
