@@ -91,8 +91,7 @@ class ClientCore:
         self.stale_below = -1  # errors answering messages with a lower seq (sent before a resume) are dropped
         self.last_sent = clock()
         self.resume_lost = False  # re-open streams a broker reports lost (``stream_lost``) by itself
-        self.lost: list[str] = []  # such streams waiting to be re-opened
-        self.lost_errors: dict[str, m.Error] = {}  # their stream_lost, given to the user if re-opening fails
+        self.lost: dict[str, m.Error] = {}  # such streams waiting to be re-opened, with their stream_lost
         self.lost_retry_at = 0.0  # monotonic time before which no re-open is tried (no worker was free)
 
     def note(self, msg: m.Message) -> m.Message | None:
@@ -107,9 +106,7 @@ class ClientCore:
             return None
         if (self.resume_lost and isinstance(msg, m.Error) and msg.code == ErrorCode.STREAM_LOST
                 and msg.stream in self.book.streams):
-            if msg.stream not in self.lost:
-                self.lost.append(msg.stream)
-            self.lost_errors[msg.stream] = msg
+            self.lost[msg.stream] = msg
             return None
         return self.book.remap(msg)
 
@@ -285,8 +282,7 @@ class Client(ClientCore):
         if up:
             self._resume()
         elif self.lost and not self.down and time.monotonic() >= self.lost_retry_at:
-            lost, self.lost = self.lost, []
-            self._resume(lost)
+            self._resume(list(self.lost))
 
     def _resume(self, streams: list[str] | None = None) -> None:
         """Bring open streams back (``ResumeBook.plan``): every stream after saying hello to a restarted
@@ -296,13 +292,12 @@ class Client(ClientCore):
         try:
             self.stale_below = self.seq.next_seq
             if streams is None:
-                self.lost = []
+                self.lost.clear()
                 self.hello()
-            if streams is None:
                 for sid in list(self.book.streams):
                     self._reopen(sid)
             else:
-                for sid in [s for s in streams if s in self.book.streams]:
+                for sid in streams:
                     self._reopen_lost(sid)
             self.resumes += 1
         finally:
@@ -325,23 +320,23 @@ class Client(ClientCore):
         """``_reopen`` a stream a broker reported lost. No worker free (``overloaded``): tried again after
         ``retry_after_ms``. Refused otherwise or unanswered: the stream ends for the user with the broker's
         ``stream_lost`` (it is dropped from the book)."""
+        err = self.lost.pop(sid)  # out of ``lost`` while re-opening: send() keeps a lost stream's windows
+        if sid not in self.book.streams:  # closed meanwhile: nothing to bring back
+            return
         try:
             self._reopen(sid)
         except ClientError as exc:
             if exc.error.code == ErrorCode.OVERLOADED:
-                self.lost.append(sid)
-                wait = (exc.error.retry_after_ms or 1000) / 1000.0
-                self.lost_retry_at = time.monotonic() + wait
+                self.lost[sid] = err
+                self.lost_retry_at = time.monotonic() + (exc.error.retry_after_ms or 1000) / 1000.0
                 return
-            self._give_up(sid)
+            self._give_up(sid, err)
         except TimeoutError:
-            self._give_up(sid)
+            self._give_up(sid, err)
 
-    def _give_up(self, sid: str) -> None:
+    def _give_up(self, sid: str, err: m.Error) -> None:
         self.book.streams.pop(sid, None)
-        lost = self.lost_errors.pop(sid, None)
-        if lost is not None:
-            self.inbox.append(lost)
+        self.inbox.append(err)
 
     def _recv_wire(self, timeout: float | None) -> m.Message | None:
         deadline = None if timeout is None else time.monotonic() + timeout

@@ -88,7 +88,6 @@ class Playout:
         self.cfg = config
         self.delay_s = config.delay_s
         self.anchor: float | None = None  # clock time of frame index 0
-        self.first_index: int | None = None
         self.index = np.zeros(0, np.int64)  # (F,) buffered frame indices, increasing
         self.positions = np.zeros((0, 22, 3), np.float64)  # (F, 22, 3)
         self.rotations = np.zeros((0, 22, 4), np.float64)  # (F, 22, 4)
@@ -131,7 +130,6 @@ class Playout:
             self.rest_offsets = np.asarray(frames.rest_offsets, np.float64)
         self.final = self.final or bool(frames.final)
         if self.anchor is None:
-            self.first_index = int(idx[0])
             self.anchor = now + self.cfg.delay_s - idx[0] / self.cfg.fps
         lag = self.anchor + idx[0] / self.cfg.fps - now  # how long this message waits before it plays
         if lag > self.cfg.max_delay_s:  # frames come faster than they play: jump forward
@@ -149,10 +147,6 @@ class Playout:
     def end(self) -> None:
         """The stream ended (closed, or a fatal error) without a final frames message: no more frames."""
         self.final = True
-
-    @property
-    def started(self) -> bool:
-        return self.anchor is not None
 
     def done(self, now: float) -> bool:
         """The stream's final frame has been played."""

@@ -497,10 +497,9 @@ def vmc_pacing(st, report: BenchReport, cfg: BenchConfig) -> None:
     worker in this process, one stream-mode stream at the performer's rate, and kernel-timestamped UDP
     receivers: the gaps between bundles each receiver saw."""
     import json
-    import subprocess
-    import sys
 
     from morphostyle.protocol.client import Client
+    from morphostyle.runtime.cluster_bench import start_process
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
     from morphostyle.runtime.synth import synthetic_walk
@@ -520,12 +519,9 @@ def vmc_pacing(st, report: BenchReport, cfg: BenchConfig) -> None:
             u, th = udp_receiver(rx[rate], stop)
             socks.append(u)
             threads.append(th)
-            procs[rate] = subprocess.Popen(
-                [sys.executable, "-m", "morphostyle", "vmc", "--pub", w.pub_endpoint, "--stream", "vmc",
-                 "--osc", f"127.0.0.1:{u.getsockname()[1]}", "--rate", str(rate), "--duration", str(secs + 12)],
-                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        for proc in procs.values():
-            proc.stdout.readline()  # {"event": "bridging"}
+            procs[rate], _ = start_process(  # its first line: {"event": "bridging"}
+                ["vmc", "--pub", w.pub_endpoint, "--stream", "vmc", "--osc", f"127.0.0.1:{u.getsockname()[1]}",
+                 "--rate", str(rate), "--duration", str(secs + 12)])
         time.sleep(1.0)  # subscriptions reach the PUB socket
         with Client(w.endpoint, timeout=60) as c:
             c.open_stream("vmc", fps=30.0, mode="stream", hop=hop, lookahead=look)

@@ -131,7 +131,6 @@ class Broker(StepLoop):
         self.opening: dict[tuple[bytes, str], str] = {}  # (client, open_stream msg_id) -> stream id
         self.load = [0] * len(self.workers)  # streams placed on each worker
         self.alive = [True] * len(self.workers)  # False from a worker's disconnect until it is back
-        self.lost_workers = 0  # worker deaths seen
         self.watch: list[tuple[zmq.Socket, EventDrain]] = []  # a silent connection per worker, and its events
         for ep in self.workers:
             sock = self.ctx.socket(zmq.DEALER)
@@ -384,7 +383,6 @@ class Broker(StepLoop):
         """Worker ``w`` is gone: ``stream_lost`` for each of its streams (open or opening), its
         connections closed, its share of fanned requests no longer awaited."""
         self.alive[w] = False
-        self.lost_workers += 1
         for sid, (ident, ww) in list(self.owner.items()):
             if ww != w:
                 continue

@@ -49,9 +49,10 @@ from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from morphostyle.errors import ConfigError
+from morphostyle.model.infer.cache import LRU
 from morphostyle.motion.kinematics import inverse_kinematics
 from morphostyle.motion.names import NAME_SETS
-from morphostyle.motion.rest_pose import to_tpose
+from morphostyle.motion.rest_pose import rerest_rotations, rerest_skeleton, tpose_corrections
 from morphostyle.motion.rotations import qinv, qmul, qrot
 from morphostyle.motion.skeleton import JOINT_NAMES, PARENTS, RAW_OFFSETS, Skeleton, bone_lengths_of
 from morphostyle.protocol import messages as m
@@ -60,6 +61,8 @@ from morphostyle.protocol.errors import ProtocolError
 from morphostyle.protocol.limits import LIMIT_CEILINGS
 from morphostyle.protocol.playout import Playout, PlayoutConfig
 from morphostyle.runtime.loop import StepLoop
+
+TPOSE_CACHE = 64  # bodies whose T-pose conversion a bridge keeps
 
 # Canonical joint -> Unity HumanBodyBones (the default bone map).
 HUMAN_BONES: dict[str, str] = dict(zip(JOINT_NAMES, NAME_SETS["unity"], strict=True))
@@ -118,10 +121,24 @@ def vmc_pose(frames: m.Frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     return pose_arrays(frames.positions, frames.rotations, frames.rest_offsets, frames.heading)
 
 
+def tpose_of(rest: Skeleton, cache: LRU | None = None) -> tuple[Skeleton, np.ndarray]:
+    """(T-pose skeleton, per-joint corrections) of a rest skeleton (``motion/rest_pose``); ``cache`` keeps
+    them by the rest's offsets (a stream's body is fixed, and the paced bridge needs them every tick)."""
+    key = rest.offsets.tobytes()
+    hit = cache.get(key) if cache is not None else None
+    if hit is None:
+        corr = tpose_corrections(rest)
+        hit = (rerest_skeleton(rest, corr), corr)
+        if cache is not None:
+            cache.put(key, hit)
+    return hit
+
+
 def pose_arrays(positions: np.ndarray, rotations: np.ndarray, rest_offsets: np.ndarray | None,
-                heading: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                heading: np.ndarray, cache: LRU | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``vmc_pose`` of N poses given as arrays: positions (N, 22, 3), local rotations (N, 22, 4) on
-    ``rest_offsets`` (22, 3) (None: solved from the positions), heading (N,)."""
+    ``rest_offsets`` (22, 3) (None: solved from the positions), heading (N,); ``cache``: ``tpose_of``'s."""
     pos = np.asarray(positions, np.float64)  # (N, 22, 3)
     if rest_offsets is not None:
         rest = Skeleton(JOINT_NAMES, PARENTS, np.asarray(rest_offsets, np.float64))
@@ -130,7 +147,8 @@ def pose_arrays(positions: np.ndarray, rotations: np.ndarray, rest_offsets: np.n
         lengths = np.median(bone_lengths_of(pos), axis=0)  # (22,)
         rest = Skeleton(JOINT_NAMES, PARENTS, RAW_OFFSETS * lengths[:, None])
         rot = inverse_kinematics(pos, rest)  # (N, 22, 4)
-    tpose, trot = to_tpose(rest, rot)  # same world positions on a T-pose rest
+    tpose, corr = tpose_of(rest, cache)  # same world positions on a T-pose rest (motion/rest_pose.to_tpose)
+    trot = rerest_rotations(rot, corr, rest.parents)
     root_pos = pos[:, 0].copy()  # (N, 3)
     root_pos[:, 1] = 0.0
     root_rot = yaw_quat(heading)  # (N, 4)
@@ -195,6 +213,7 @@ class VmcBridge(StepLoop):
         self.playout_cfg = playout or PlayoutConfig(rate=rate or 60.0)
         self.clock = clock
         self.playouts: dict[str, Playout] = {}  # stream -> its jitter buffer (paced mode)
+        self.tposes: LRU = LRU(TPOSE_CACHE)  # rest offsets -> T-pose and corrections (tpose_of)
         self.next_tick: float | None = None
         self.late_ticks = 0  # ticks the loop reached more than one period late
         self.finished: dict[str, dict] = {}  # playout stats of the streams played to their end
@@ -274,7 +293,7 @@ class VmcBridge(StepLoop):
                     del self.playouts[sid]
                 continue
             arrays = pose_arrays(pose.positions[None], pose.rotations[None], pose.rest_offsets,
-                                 np.array([pose.heading]))
+                                 np.array([pose.heading]), self.tposes)
             for dgram in pose_bundles(arrays, np.array([pose.t]), self.names):
                 self.udp.sendto(dgram, self.target)
                 sent += 1

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,17 +20,10 @@ import zmq
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.client import Client
 from morphostyle.protocol.codec import decode_pub
+from morphostyle.runtime.cluster_bench import free_port
 from morphostyle.runtime.config import WorkerConfig
 from morphostyle.runtime.log import JsonLog
 from morphostyle.runtime.worker import Worker
-
-
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def serve(bind: str) -> subprocess.Popen:

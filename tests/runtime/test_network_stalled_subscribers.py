@@ -12,7 +12,6 @@ the queues fill during warm-up and the plateau is what is measured."""
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -22,27 +21,13 @@ import zmq
 
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.client import Client
+from morphostyle.runtime.bench import rss_mib
+from morphostyle.runtime.cluster_bench import free_port
 
 RUN_S = 24.0
 WARM_S = 10.0
 PUB_HWM_FRAMES = 1024
 LEAD_FRAMES = 3 * 196  # source frames a stream may be ahead of its output
-
-
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
-def rss_kib(pid: int) -> int:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    raise AssertionError("no VmRSS")
 
 
 def test_two_stalled_subscribers_do_not_grow_the_worker():
@@ -103,11 +88,11 @@ def test_two_stalled_subscribers_do_not_grow_the_worker():
                 elif isinstance(msg, m.Error):
                     errors.append(msg.code)
             if rss_warm is None and time.monotonic() - t0 > WARM_S:
-                rss_warm = rss_kib(proc.pid)
-        rss_end = rss_kib(proc.pid)
+                rss_warm = rss_mib(proc.pid)
+        rss_end = rss_mib(proc.pid)
         assert all(s.poll(0) for s in subs)  # the subscribers were sent frames they did not read
         growth = (rss_end - rss_warm) / rss_warm
-        print(f"worker RSS warm {rss_warm / 1024:.0f} MiB, end {rss_end / 1024:.0f} MiB ({100 * growth:+.1f} %), "
+        print(f"worker RSS warm {rss_warm:.0f} MiB, end {rss_end:.0f} MiB ({100 * growth:+.1f} %), "
               f"{frames_out} frames out in {RUN_S:.0f} s, errors {sorted(set(errors))}")
         assert frames_out > 20 * PUB_HWM_FRAMES  # more than the PUB queues hold, even counted in 196-frame messages
         assert set(errors) <= {"overloaded"}, errors

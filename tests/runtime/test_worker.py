@@ -385,12 +385,7 @@ def test_asyncio_client(st, walk):
 def test_serve_stops_cleanly_on_sigterm(walk, tmp_path):
     import signal
 
-    def free_port():
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-        s.close()
-        return port
+    from morphostyle.runtime.cluster_bench import free_port
 
     bind, pub = f"tcp://127.0.0.1:{free_port()}", f"tcp://127.0.0.1:{free_port()}"
     proc = subprocess.Popen([sys.executable, "-m", "morphostyle", "serve", "--untrained", "--threads", "1",
