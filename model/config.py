@@ -92,6 +92,7 @@ class MPSMConfig:
     alpha_default: float = ALPHA_DEFAULT  # stylization strength at inference when none is given (the Stylizer reads it)
     decoder_film: bool = False  # (ours) the style code also FiLM-modulates every decoder residual block (film.py)
     film_hidden: int = 128  # hidden width of the FiLM head (ours)
+    decoder_tune: bool = False  # (ours) the style stage also fine-tunes its own copy of the decoder (tuned.py)
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,7 @@ class LossConfig:
     w_mag: float = 0.25  # L_mag, |ratio of those magnitudes - 1| ** gamma
     mag_gamma: float = 1.5  # exponent of L_mag
     min_shape_delta: float = 0.002  # metres: L_dir/L_mag skip bodies closer than this to neutral (ours)
+    w_plain: float = 1.0  # (ours, decoder_tune only) L1 of the tuned decoder's alpha-0 output against x_plain
 
 
 @dataclass(frozen=True)
@@ -115,6 +117,7 @@ class OptimConfig:
     betas: tuple[float, float] = (0.9, 0.99)  # AdamW betas
     weight_decay: float = 1e-4  # AdamW weight decay
     lr_mult_routing_fusion: float = 5.0  # multiplier for the routing MLP f_j and the fusion MLP
+    lr_mult_decoder: float = 0.2  # (ours, mpsm.decoder_tune) multiplier for the style stage's tuned decoder
     warmup_steps: int = 50  # linear warm-up from 0
     lr_min: float = 1e-6  # cosine floor
     batch_size: int = 24

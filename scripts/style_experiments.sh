@@ -23,6 +23,8 @@ declare -A CHANGE=(
     [film-code2]="--set mpsm.decoder_film=true --set loss.w_rec_code=2.0"  # + latent target E(x*) weighted up
     [code2]="--set loss.w_rec_code=2.0"                                  # latent target alone
     [film-code4]="--set mpsm.decoder_film=true --set loss.w_rec_code=4.0"  # the latent target weighted up further
+    [film-tune]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true"  # + the branch's own decoder, fine-tuned
+    [tune]="--set mpsm.decoder_tune=true"                                # paper design + its own decoder, fine-tuned
 )
 
 one() {

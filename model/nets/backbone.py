@@ -132,6 +132,15 @@ class Decoder(nn.Module):
         return h
 
 
+def decode_codes(shape_embed: ShapeEmbedding, decoder: Decoder, c: Tensor, beta: Tensor,
+                 film: Callable[[int, Tensor], Tensor] | None = None) -> Tensor:
+    """D([c; phi(beta)]): code (B, T', W), beta (B, beta_dim) -> features (B, T, 263) (the backbone's
+    decoder, or the style stage's tuned copy of it: ``tuned.TunedDecoder``)."""
+    phi = shape_embed(beta.to(c.dtype))  # (B, 32)
+    h = torch.cat([c.transpose(1, 2), phi[:, :, None].expand(-1, -1, c.shape[1])], dim=1)  # (B, W + 32, T')
+    return decoder(h, film).transpose(1, 2)  # (B, T, 263)
+
+
 class Backbone(nn.Module):
     """Shape-conditioned FSQ-VAE: ``encode`` -> code c (B, T', W), ``decode(c, beta)`` -> (B, T, 263)."""
 
@@ -199,9 +208,7 @@ class Backbone(nn.Module):
         """Code (B, T', W) and shape vector beta (B, beta_dim) -> features (B, T, 263).
 
         ``film`` is an optional per-residual-block modulation (``film.DecoderFiLM.hook``)."""
-        phi = self.shape_embed(beta.to(c.dtype))  # (B, 32)
-        h = torch.cat([c.transpose(1, 2), phi[:, :, None].expand(-1, -1, c.shape[1])], dim=1)  # (B, W + 32, T')
-        return self.decoder(h, film).transpose(1, 2)  # (B, T, 263)
+        return decode_codes(self.shape_embed, self.decoder, c, beta, film)
 
     def forward(self, x: Tensor, beta: Tensor) -> tuple[Tensor, Tensor]:
         """Plain reconstruction: (B, T, 263), (B, beta_dim) -> x_hat (B, T, 263), indices (B, T')."""

@@ -7,6 +7,7 @@
     sc = encode_style(x_s, caption)              StyleCode      cacheable per reference and caption
     c' = c + alpha * g(c, s) * r(s)               (B, T/4, W)    MPSM
     x_hat = D([c'; phi(beta)])                    (B, T, 263)    frozen weights, gradient flows through
+                                                                 (mpsm.decoder_tune: the branch's own D', trained)
 
 All motion tensors are normalised features (the backbone's Mean/Std); ``caption_emb`` is the raw
 384-dim sentence embedding (``text_encoder.py``), projected here by the frozen T. ``alpha = 0``
@@ -17,6 +18,8 @@ The style stage's optimisation step (``StyleTrainer``, ``StyleBatch``) is ``mode
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
@@ -49,6 +52,8 @@ class MorphoStyle(nn.Module):
             self.style = StyleBranch(cfg)
         freeze(self.backbone)
         freeze(self.alignment)
+        if self.style.tuned is not None:  # decoder_tune: start from the trained decoder (a checkpoint overrides it)
+            self.style.tuned.copy_from(self.backbone)
 
     def train(self, mode: bool = True) -> MorphoStyle:
         super().train(mode)
@@ -104,14 +109,17 @@ class MorphoStyle(nn.Module):
         """(B, T, 263) -> codes c (B, T/4, W) of the frozen backbone."""
         return self.backbone.encode(x_c)
 
-    def decode(self, c: Tensor, beta: Tensor) -> Tensor:
-        """(B, T/4, W), (B, beta_dim) -> (B, T, 263); gradients flow to c."""
-        return self.backbone.decode(c, beta)
+    def decode(self, c: Tensor, beta: Tensor, film: Callable[[int, Tensor], Tensor] | None = None) -> Tensor:
+        """(B, T/4, W), (B, beta_dim) -> (B, T, 263) by this model's decoder (the backbone's, or the tuned
+        copy with ``mpsm.decoder_tune``); gradients flow to c."""
+        if self.style.tuned is not None:
+            return self.style.tuned(c, beta, film)
+        return self.backbone.decode(c, beta, film)
 
     @torch.no_grad()
     def reconstruct(self, x_c: Tensor, beta: Tensor) -> Tensor:
         """The plain (un-stylised) reconstruction on body beta: (B, T, 263)."""
-        return self.backbone.decode(self.backbone.encode(x_c), beta)
+        return self.decode(self.backbone.encode(x_c), beta)
 
     def stylize(self, x_c: Tensor, style: StyleCode | Tensor, beta: Tensor,
                 alpha: float | Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
@@ -122,7 +130,7 @@ class MorphoStyle(nn.Module):
         c = self.encode_content(x_c)  # (B, T/4, W)
         c_prime, gate = self.style.inject(c, s, a)
         film = self.style.film.hook(s, gate, a) if self.style.film is not None else None
-        return self.backbone.decode(c_prime, beta, film), c_prime, gate
+        return self.decode(c_prime, beta, film), c_prime, gate
 
     def forward(self, x_c: Tensor, x_s: Tensor, caption_emb: Tensor | None, beta: Tensor,
                 alpha: float | Tensor | None = None) -> Tensor:

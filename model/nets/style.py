@@ -12,6 +12,8 @@ group and the routing/fusion MLPs that train at 5x the learning rate. The paper'
 configuration switches of the same branch: ``mpsm.injection`` ("concat", "adain": ``injection.py``),
 ``mpsm.use_gate = False`` (g = 1), ``routing.enabled = False`` (no router, no fusion: s = s_g) and
 ``routing.k = 22`` (all joints); a checkpoint stores its configuration, so it loads as what it is.
+Beyond the paper, ``mpsm.decoder_film`` adds a FiLM head on the decoder (``film.py``) and
+``mpsm.decoder_tune`` an own, fine-tuned copy of the decoder (``tuned.py``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from morphostyle.model.nets.fusion import StyleFusion
 from morphostyle.model.nets.injection import build_injection
 from morphostyle.model.nets.routing import JointRouter
 from morphostyle.model.nets.style_encoder import NullStyle, StyleEncoder
+from morphostyle.model.nets.tuned import TunedDecoder
 
 
 @dataclass
@@ -71,6 +74,8 @@ class StyleBranch(nn.Module):
         n_blocks = cfg.backbone.down_t * cfg.backbone.depth
         self.film = (DecoderFiLM(se.style_dim, cfg.backbone.width, n_blocks, cfg.mpsm.film_hidden)
                      if cfg.mpsm.decoder_film else None)
+        # Optional own copy of the decoder, fine-tuned with the branch (tuned.py); None = the frozen one.
+        self.tuned = TunedDecoder(cfg.backbone) if cfg.mpsm.decoder_tune else None
 
     def encode(self, x_s: Tensor, target: Tensor | None, motion_encoder: nn.Module, drop: Tensor | None = None,
                residual_scale: float | None = None, generator: torch.Generator | None = None,
@@ -111,8 +116,10 @@ class StyleBranch(nn.Module):
         return self.mpsm(c, s, alpha)
 
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
-        """{'base': ..., 'boosted': routing f_j + identity embeddings + fusion MLP (5x lr)}."""
+        """{'base': ..., 'boosted': routing f_j + identity embeddings + fusion MLP (5x lr),
+        'decoder': the tuned decoder (``optim.lr_mult_decoder``; empty without ``decoder_tune``)}."""
         boosted = [p for m in (self.router, self.fusion) if m is not None for p in m.parameters()]
-        ids = {id(p) for p in boosted}
+        decoder = list(self.tuned.parameters()) if self.tuned is not None else []
+        ids = {id(p) for p in boosted + decoder}
         base = [p for p in self.parameters() if id(p) not in ids]
-        return {"base": base, "boosted": boosted}
+        return {"base": base, "boosted": boosted, "decoder": decoder}

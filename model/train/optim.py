@@ -30,8 +30,10 @@ def warmup_cosine(step: int, warmup: int, total: int, lr: float, lr_min: float) 
 
 def build_optimizer(groups: dict[str, Iterable[nn.Parameter]], cfg: OptimConfig,
                     multipliers: dict[str, float] | None = None) -> torch.optim.AdamW:
-    """AdamW over named groups; ``multipliers`` default to {'boosted': cfg.lr_mult_routing_fusion}."""
-    mult = {"boosted": cfg.lr_mult_routing_fusion} if multipliers is None else multipliers
+    """AdamW over named groups; ``multipliers`` default to {'boosted': cfg.lr_mult_routing_fusion,
+    'decoder': cfg.lr_mult_decoder}."""
+    mult = ({"boosted": cfg.lr_mult_routing_fusion, "decoder": cfg.lr_mult_decoder} if multipliers is None
+            else multipliers)
     param_groups = []
     for name, params in groups.items():
         ps = [p for p in params if p.requires_grad]

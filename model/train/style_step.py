@@ -7,7 +7,8 @@ runs one optimisation step on a ``StyleBatch`` and returns the loss dict. How a 
 the content clip performed in the reference's style (the Bandai content x style grid, time-aligned to
 x_c), on the target body beta; rows without such a target (``has_target`` False) train only the label
 and shape terms. Rows whose style was dropped to the null token are trained towards ``x_plain`` (the
-content in its own style on the target body) when given, and are excluded from the style-guidance term.
+content in its own style on the target body) when given, and are excluded from the style-guidance term. With ``mpsm.decoder_tune`` the branch's own decoder
+trains too, and L_plain (the alpha-0 output against x_plain, ``loss.w_plain``) keeps it a reconstructor.
 The loop around it (data, validation, checkpoints) is ``train/style.py``; in distributed training it
 sets ``loss_fn`` to the DDP-wrapped ``loss_terms`` (``common.Dist.wrap``).
 """
@@ -124,6 +125,11 @@ class StyleTrainer:
         total = (terms["rec"] + terms["rec_code"] + lc.w_supcon * terms["supcon"] + lc.w_content * terms["content_ce"]
                  + w_style * terms["style_ce"] + lc.w_bone * terms["bone"] + lc.w_dir * terms["dir"]
                  + lc.w_mag * terms["mag"])
+        if m.style.tuned is not None and batch.x_plain is not None:  # decoder_tune: keep alpha 0 a reconstruction
+            with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=self.amp):
+                x_rec = m.decode(m.encode_content(batch.x_c), batch.beta)  # (B, T, 263)
+            terms["plain"] = L.masked_mean(L.l1_per_sample(x_rec.float(), batch.x_plain), None)
+            total = total + lc.w_plain * terms["plain"]
         terms["gate_mean"] = gate.detach().float().mean()
         terms["w_style"] = torch.tensor(w_style)
         return total, terms
