@@ -7,8 +7,9 @@ runs one optimisation step on a ``StyleBatch`` and returns the loss dict. How a 
 the content clip performed in the reference's style (the Bandai content x style grid, time-aligned to
 x_c), on the target body beta; rows without such a target (``has_target`` False) train only the label
 and shape terms. Rows whose style was dropped to the null token are trained towards ``x_plain`` (the
-content in its own style on the target body) when given, and are excluded from the style-guidance term. With ``mpsm.decoder_tune`` the branch's own decoder
-trains too, and L_plain (the alpha-0 output against x_plain, ``loss.w_plain``) keeps it a reconstructor.
+content in its own style on the target body) when given, and are excluded from the style-guidance term.
+With ``mpsm.decoder_tune`` the branch's own decoder trains too, and L_plain (the alpha-0 output against
+x_plain, ``loss.w_plain``) keeps it a reconstructor.
 The loop around it (data, validation, checkpoints) is ``train/style.py``; in distributed training it
 sets ``loss_fn`` to the DDP-wrapped ``loss_terms`` (``common.Dist.wrap``).
 """
