@@ -29,11 +29,13 @@ import numpy as np
 
 from morphostyle.canonical import ALPHA_MAX, CHUNK
 from morphostyle.errors import ConfigError, MorphoStyleError
-from morphostyle.viewer.live import LiveConfig, PubSource, StreamController
+from morphostyle.protocol.playout import PlayoutConfig
+from morphostyle.viewer.live import LiveConfig, PacedSource, PubSource, StreamController
 from morphostyle.viewer.poses import bvh_poses, performer_poses
 from morphostyle.viewer.timeline import Timeline
 from morphostyle.viewer.writers import open_writer, output_kind
 
+PACED = PlayoutConfig(rate=60.0)  # the window's default: paced through the jitter buffer at 60 poses/s
 DEMO_ACTIONS = ("walk", "wave", "turn_left", "walk", "stop", "turn_right", "walk", "wave")
 
 
@@ -48,6 +50,7 @@ class ViewResult:
     latency: dict[str, float]
     output: str | None = None
     ended: str | None = None  # "closed", "error: ..." or None (the window was closed first)
+    pacing: dict | None = None  # the jitter buffer's stats (Playout.stats) when the window was paced
 
 
 def bind_keys(window, controller: StreamController | None, source: PubSource) -> None:
@@ -108,15 +111,18 @@ def _ended(source: PubSource) -> str | None:
 
 def run_window(controller: StreamController | None, source: PubSource, width: int = 1280, height: int = 720,
                exit_after: float | None = None, on_draw: Callable[[object, int, object], None] | None = None,
-               title: str = "MorphoStyle") -> ViewResult:
+               title: str = "MorphoStyle", playout: PlayoutConfig | None = PACED) -> ViewResult:
     """Draw ``source`` in a window until it is closed (or ``exit_after`` seconds); keys as the module says.
-    ``on_draw(window, draw_index, frame)`` runs after each draw, before the buffers swap."""
+    ``on_draw(window, draw_index, frame)`` runs after each draw, before the buffers swap. ``playout``: the
+    frames are paced through the jitter buffer (``PacedSource``) and drawn at its rate, interpolated;
+    None draws each frame as it comes, at 20 fps."""
     from morphostyle.viewer.camera import CameraConfig, OrbitCamera
-    from morphostyle.viewer.window import Window, play
+    from morphostyle.viewer.window import Window, play, play_paced
 
     camera = OrbitCamera(CameraConfig(distance=5.0, pitch=14.0, yaw=10.0))
     t0 = time.perf_counter()
     stamps: list[float] = []
+    pacing: dict | None = None
 
     def tick(i: int, frame) -> None:
         now = time.perf_counter()
@@ -139,7 +145,12 @@ def run_window(controller: StreamController | None, source: PubSource, width: in
             if exit_after is not None:  # also when no frame ever comes (play draws nothing until one does)
                 timer = threading.Timer(exit_after + 1.0, win._glfw.set_window_should_close, (win.handle, True))
                 timer.start()
-            draws = play(win, source, fps=20.0, on_draw=tick)
+            if playout is None:
+                draws = play(win, source, fps=20.0, on_draw=tick)
+            else:
+                paced = PacedSource(source, playout)
+                draws = play_paced(win, paced, rate=playout.rate, on_draw=tick)
+                pacing = paced.stats()
     finally:
         if timer is not None:
             timer.cancel()
@@ -149,7 +160,7 @@ def run_window(controller: StreamController | None, source: PubSource, width: in
         source.close()
     dt = time.perf_counter() - t0
     return ViewResult(draws, source.frames_seen, dt, draws / dt if dt > 0 else None, source.latency_summary(),
-                      ended=_ended(source))
+                      ended=_ended(source), pacing=pacing)
 
 
 class GifWriter:
@@ -327,6 +338,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--width", type=int, default=1280, help="window width (default 1280)")
     p.add_argument("--height", type=int, default=720, help="window height (default 720)")
     p.add_argument("--exit-after", type=float, default=None, help="close the window after this many seconds")
+    p.add_argument("--rate", type=float, default=60.0,
+                   help="draw the stream paced through a jitter buffer at this many poses per second, "
+                        "interpolated (default 60; 0 = each frame as it arrives, at 20 fps)")
+    p.add_argument("--delay", type=float, default=0.1,
+                   help="with --rate: seconds the first frame waits in the jitter buffer (default 0.1; it "
+                        "adapts to late bursts and sheds the surplus slowly)")
     p.set_defaults(func=_view)
 
 
@@ -334,6 +351,9 @@ def _view(args: argparse.Namespace) -> int:
     import os
 
     check_live_options(args)
+    if not (args.rate == 0 or 1 <= args.rate <= 1000) or not 0 <= args.delay <= 1.5:
+        raise ConfigError(f"--rate must be 0 or in [1, 1000] and --delay in [0, 1.5] s (got {args.rate:g}, "
+                          f"{args.delay:g})")
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
         raise ConfigError("'morphostyle view' needs a display (DISPLAY is not set)",
                           hint="run it on a desktop or under Xvfb; 'morphostyle demo' renders a clip headless")
@@ -346,10 +366,13 @@ def _view(args: argparse.Namespace) -> int:
               "read-only: pass --control to open a stream the keys can steer")
     else:
         print(f"view: streaming {controller.stream} to {args.control}, drawing it from {args.connect}")
-    res = run_window(controller, source, args.width, args.height, exit_after=args.exit_after)
+    playout = None if args.rate == 0 else PlayoutConfig(rate=args.rate, delay_s=args.delay)
+    res = run_window(controller, source, args.width, args.height, exit_after=args.exit_after, playout=playout)
     lat = f", latency p50 {res.latency['p50_ms']:.0f} ms" if res.latency else ""
+    pace = (f"; jitter buffer delay median {res.pacing['delay_s'] * 1000:.0f} ms, largest "
+            f"{res.pacing['delay_max_s'] * 1000:.0f} ms, {res.pacing['underruns']} dry samples" if res.pacing else "")
     print(f"view: drew {res.draws} frames in {res.seconds:.1f} s ({res.display_fps or 0:.1f} fps), "
-          f"{res.frames} stream frames{lat}" + (f"; stream {res.ended}" if res.ended else ""))
+          f"{res.frames} stream frames{lat}" + (f"; stream {res.ended}" if res.ended else "") + pace)
     return 0
 
 

@@ -38,6 +38,7 @@ from morphostyle.protocol.codec import decode_pub, pub_topic
 from morphostyle.protocol.constants import ALPHA_MAX
 from morphostyle.protocol.errors import ProtocolError
 from morphostyle.protocol.limits import LIMIT_CEILINGS
+from morphostyle.protocol.playout import Playout, PlayoutConfig
 from morphostyle.viewer.scene import PALETTE, Actor, Overlay, ViewFrame
 from morphostyle.viewer.timeline import InputLog, Timeline
 
@@ -454,30 +455,35 @@ class PubSource:
                               title=self.title, message=message, **extra)
 
     def _view(self, msg: m.Frames, k: int, now: float) -> ViewFrame:
-        f = int(msg.frame_index[k])
+        t = msg.timings
+        sent = (t["send"] - t["recv"]) + max(now - msg.ts, 0.0) if "send" in t and "recv" in t else None
+        model_ms = (t["end"] - t["start"]) * 1000.0 if "end" in t and "start" in t else None
+        return self._frame(msg.positions[k], int(msg.frame_index[k]), int(msg.source_frame[k]), now, sent, model_ms)
+
+    def _frame(self, positions: np.ndarray, f: int, source_frame: int | None, now: float,
+               latency: float | None = None, model_ms: float | None = None) -> ViewFrame:
+        """The ViewFrame of output frame ``f`` (positions (22, 3)), beside the input frame it answers.
+        With the controller's input log the latency is from that input frame's send time to ``now``
+        (wall clock); ``latency`` is the fallback for a watch-only viewer."""
         half = np.array([self.config.spacing / 2.0, 0.0, 0.0], np.float32)
         p = self.timeline.at(f)
         out_label = f"{p.get('style', '?')} / {p.get('body', '?')}"
         if isinstance(p.get("alpha"), float | int):
             out_label += f" / alpha {float(p['alpha']):.2f}"
-        actors = [Actor(msg.positions[k] + half, out_label, OUTPUT_COLOR)]
-        latency = None
+        actors = [Actor(np.asarray(positions, np.float32) + half, out_label, OUTPUT_COLOR)]
         if self.inputs is not None:
-            got = self.inputs.get(int(msg.source_frame[k]))
+            got = self.inputs.get(source_frame) if source_frame is not None else None
+            latency = None
             if got is not None:
                 actors.insert(0, Actor(got[0] - half, self.input_label, INPUT_COLOR))
                 latency = now - got[1]
-        else:
-            t = msg.timings
-            if "send" in t and "recv" in t:
-                latency = (t["send"] - t["recv"]) + max(now - msg.ts, 0.0)
         if latency is not None:
             self.latencies.append(latency)
-        t = msg.timings
-        model_ms = (t["end"] - t["start"]) * 1000.0 if "end" in t and "start" in t else None
         return ViewFrame(tuple(actors), self.overlay(f, latency, model_ms), f, f / self.fps)
 
-    def __iter__(self) -> Iterator[ViewFrame]:
+    def messages(self) -> Iterator[m.Frames]:
+        """This stream's ``frames`` messages as they arrive (meta messages are taken in on the way); ends
+        with the stream's ``closed``, a fatal error, or ``stop()``."""
         while not self._stop.is_set():
             msg = self._recv(0.1)
             if msg is None or self._stop.is_set():
@@ -489,13 +495,9 @@ class PubSource:
             if msg.stream != self.stream:
                 continue
             if isinstance(msg, m.Frames):
-                now = time.time()
                 self.frames_seen += len(msg.frame_index)
                 self._arrivals.append((time.monotonic(), self.frames_seen))
-                for k in range(len(msg.frame_index)):
-                    yield self._view(msg, k, now)
-                    if self._stop.is_set():
-                        return
+                yield msg
             elif isinstance(msg, m.Closed):
                 self.closed = msg
                 return
@@ -508,8 +510,67 @@ class PubSource:
             else:
                 self._on_meta(msg)
 
+    def __iter__(self) -> Iterator[ViewFrame]:
+        """One ViewFrame per output frame, as they arrive (unpaced: ``PacedSource`` plays them on a clock)."""
+        for msg in self.messages():
+            now = time.time()
+            for k in range(len(msg.frame_index)):
+                yield self._view(msg, k, now)
+                if self._stop.is_set():
+                    return
+
     def latency_summary(self) -> dict[str, float]:
         lat = np.asarray(self.latencies, np.float64)
         if lat.size == 0:
             return {}
         return {"p50_ms": float(np.percentile(lat, 50) * 1000), "p99_ms": float(np.percentile(lat, 99) * 1000)}
+
+
+class PacedSource:
+    """A :class:`PubSource` played on a steady clock: the stream's frames go through the protocol's jitter
+    buffer (``protocol.playout.Playout``, the one the VMC bridge uses), and ``sample(now)`` gives the pose
+    due at display time ``now`` (``time.monotonic``), interpolated between the two frames around it,
+    never in bursts. A reader thread receives; the display loop samples (``viewer.window.play_paced``).
+    ``stats()`` reports the delay the buffer adds (median, largest), underruns and clock jumps."""
+
+    def __init__(self, source: PubSource, config: PlayoutConfig | None = None) -> None:
+        self.source = source
+        self.playout = Playout(config or PlayoutConfig(rate=60.0))
+        self._answers: dict[int, int] = {}  # output frame -> the source frame it answers (recent ones)
+        self._lock = threading.Lock()
+        self.finished = threading.Event()  # the reader ended (closed, fatal error, stop)
+        self._thread = threading.Thread(target=self._read, name="morphostyle-paced", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        try:
+            for msg in self.source.messages():
+                with self._lock:
+                    self.playout.push(msg, time.monotonic())
+                    idx, src = np.asarray(msg.frame_index).tolist(), np.asarray(msg.source_frame).tolist()
+                    self._answers.update(zip(idx, src, strict=True))
+                    while len(self._answers) > 4 * self.playout.cfg.max_frames:
+                        self._answers.pop(next(iter(self._answers)))
+        finally:
+            with self._lock:
+                self.playout.end()
+            self.finished.set()
+
+    def sample(self, now: float) -> ViewFrame | None:
+        """The frame due at ``now`` (None before the first one is due)."""
+        with self._lock:
+            pose = self.playout.sample(now)
+            if pose is None:
+                return None
+            f = int(np.floor(pose.frame + 1e-9))
+            source_frame = self._answers.get(f)
+        return self.source._frame(pose.positions, f, source_frame, time.time())
+
+    def done(self, now: float) -> bool:
+        """Every frame of an ended stream has been played (or nothing will ever come)."""
+        with self._lock:
+            return self.finished.is_set() and (self.playout.done(now) or self.playout.anchor is None)
+
+    def stats(self) -> dict:
+        with self._lock:
+            return self.playout.stats()

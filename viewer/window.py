@@ -8,8 +8,10 @@ toggles following the actors, ``Space`` pauses, ``.`` / right arrow steps one fr
 binds style, body and alpha keys there). :func:`play` is the local draw loop: a reader thread pulls
 frames from any frame source (``viewer/source.py``) into a queue, and the loop draws at the display
 rate whatever is newest, holding the last frame when frames are late and showing "stream stalled"
-when none has come for ``stall_seconds``. Conventions: Y up, +Z forward, metres; images read back
-with :meth:`Window.read` are (H, W, 3) uint8, row 0 at the top.
+when none has come for ``stall_seconds``. :func:`play_paced` draws a paced source instead
+(``viewer.live.PacedSource``: the stream through the protocol's jitter buffer), sampling the pose due
+at each display tick, interpolated, at most ``rate`` times a second. Conventions: Y up, +Z forward,
+metres; images read back with :meth:`Window.read` are (H, W, 3) uint8, row 0 at the top.
 """
 
 from __future__ import annotations
@@ -204,4 +206,52 @@ def play(window: Window, source: Iterable[ViewFrame], fps: float = 20.0, max_dra
             draws += 1
     finally:
         stop.set()
+    return draws
+
+
+def play_paced(window: Window, source, rate: float = 60.0, max_draws: int | None = None,
+               stall_seconds: float = 1.0, on_draw: Callable[[int, ViewFrame], None] | None = None) -> int:
+    """Draw a paced source (``sample(now) -> ViewFrame | None``, ``done(now) -> bool``; ``now`` is
+    ``time.monotonic()``) in ``window``, one sample per display tick at most ``rate`` per second, until
+    the window closes, the stream has played out, or ``max_draws``; returns the draws. While paused the
+    shown frame holds; "stream stalled" shows when the source has had nothing new for ``stall_seconds``."""
+    current: ViewFrame | None = None
+    last_change = time.monotonic()
+    draws = 0
+    period = 1.0 / rate
+    next_tick = time.monotonic()
+    while not window.should_close and (max_draws is None or draws < max_draws):
+        window.poll()
+        now = time.monotonic()
+        if now < next_tick:
+            time.sleep(min(next_tick - now, period))
+            continue
+        next_tick = max(next_tick + period, now - period)
+        played_out = source.done(now)  # checked before the sample, so that the last frame is drawn
+        if not window.paused or window.step_requested or current is None:
+            f = source.sample(now)
+            if f is not None:
+                if current is None or f.index != current.index:
+                    last_change = now
+                current = f
+                window.step_requested = False
+        if current is None:
+            if played_out:
+                break
+            continue
+        overlay = current.overlay
+        if window.paused:
+            overlay = replace(overlay, message="paused")
+        elif now - last_change > stall_seconds:
+            overlay = replace(overlay, message=f"stream stalled ({now - last_change:.1f} s without frames)")
+        if window.follow and current.actors:
+            root = np.mean([a.positions[0] for a in current.actors], axis=0)
+            window.camera.follow(root, period, height=window.camera.target[1])
+        window.draw(current.actors, overlay)
+        if on_draw is not None:
+            on_draw(draws, current)
+        window.swap()
+        draws += 1
+        if played_out:
+            break
     return draws

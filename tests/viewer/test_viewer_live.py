@@ -121,6 +121,47 @@ def test_controller_errors_list_the_presets(worker):
 
 
 
+def test_paced_source_plays_the_stream_on_a_steady_clock(worker):
+    """The viewer's paced path: the frames go through the jitter buffer and are sampled at 60 Hz, the
+    shown frame never goes back, poses between two frames are interpolated, the input each output
+    answers stays beside it, and the buffer's delay is reported and bounded."""
+    from morphostyle.protocol.playout import PlayoutConfig
+    from morphostyle.viewer.app import connect
+    from morphostyle.viewer.live import LiveConfig, PacedSource
+    from morphostyle.viewer.poses import performer_poses
+
+    poses = list(performer_poses(seconds=3.0, actions=("walk",)))
+    cfg = LiveConfig(pub=worker.pub_endpoint, control=worker.endpoint, hop=4, lookahead=2)
+    controller, source = connect(cfg, poses, title="test")
+    paced = PacedSource(source, PlayoutConfig(rate=60.0, delay_s=0.15))
+    shown: list[ViewFrame] = []
+    t_end = time.monotonic() + 40.0
+    try:
+        while time.monotonic() < t_end:
+            now = time.monotonic()
+            played_out = paced.done(now)
+            f = paced.sample(now)
+            if f is not None:
+                shown.append(f)
+            if played_out:
+                break
+            time.sleep(1 / 60)
+    finally:
+        controller.stop()
+        source.close()
+    assert paced.done(time.monotonic()), "the stream did not play out"
+    idx = [f.index for f in shown]
+    assert idx == sorted(idx) and idx[-1] == len(poses) - 1  # never back in time, to the last frame
+    assert len(shown) > 2 * len(set(idx))  # 60 Hz samples of a 20 fps stream: each frame shown ~3 times
+    outs = np.stack([f.actors[-1].positions for f in shown])  # (S, 22, 3)
+    steps = np.linalg.norm(np.diff(outs[:, 0], axis=0), axis=-1)  # root movement per sample
+    moving = steps[steps > 1e-6]
+    assert len(moving) > 0.5 * len(steps)  # interpolated: the pose moves between frame boundaries too
+    assert all(len(f.actors) == 2 for f in shown[5:])  # the input it answers, beside it
+    st = paced.stats()
+    assert st["samples"] >= len(shown) and 0.0 <= st["delay_s"] <= 1.5 and st["delay_max_s"] <= 1.5
+
+
 @needs_xvfb
 def test_window_app_draws_the_live_stream_at_display_rate(worker, monkeypatch):
     from morphostyle.viewer.app import connect, run_window
@@ -140,6 +181,7 @@ def test_window_app_draws_the_live_stream_at_display_rate(worker, monkeypatch):
 
         res = run_window(controller, source, 960, 540, exit_after=5.0, on_draw=grab)
     assert res.ended is None  # the window closed first; the endless stream was closed by the app
+    assert res.pacing is not None and res.pacing["samples"] > 0  # paced through the jitter buffer by default
     # it drew at the display rate, more often than frames came (late frames are held, not waited for)
     assert res.draws > res.frames * 0.5 and res.display_fps > 5
     assert res.frames >= 20 and len(shots) >= 2
