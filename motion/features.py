@@ -124,26 +124,54 @@ def _ik_forward(joints: np.ndarray, smooth_forward: bool) -> np.ndarray:
     return _unit(forward)
 
 
+def _chain_order() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """HumanML3D's chains as arrays over the bones b = 1..21: the joint a the bone starts at (its parent),
+    the bone before it in its chain (-1: the chain's first bone, whose rotation is relative to the root's
+    yaw: the arm chains restart from the root), and the bones in chain order (every bone after the one
+    before it)."""
+    start = np.zeros(NUM_JOINTS, np.int64)
+    prev = np.full(NUM_JOINTS, -1, np.int64)
+    order = []
+    for chain in KINEMATIC_CHAIN:
+        for k, (a, b) in enumerate(zip(chain[:-1], chain[1:], strict=True)):
+            start[b], prev[b] = a, (chain[k] if k > 0 else -1)
+            order.append(b)
+    return start, prev, np.asarray(order, np.int64)
+
+
+_BONE_START, _BONE_PREV, _CHAIN_ORDER = _chain_order()
+_BONES = np.arange(1, NUM_JOINTS)  # (21,) bone b ends at joint b
+
+
+def _bone_rotations(joints: np.ndarray) -> np.ndarray:
+    """Global rotation of every bone (T, 22, 4), entry 0 unused: the shortest arc from its raw rest
+    direction to its observed direction. Walking a chain, HumanML3D's ``rot`` after bone b is exactly
+    this (rot * (rot^-1 * qbetween) = qbetween), so no walk is needed."""
+    v = _unit(joints[:, _BONES] - joints[:, _BONE_START[_BONES]])  # (T, 21, 3)
+    g = np.empty(joints.shape[:-1] + (4,))
+    g[:, 0] = (1.0, 0.0, 0.0, 0.0)
+    g[:, 1:] = qbetween(np.broadcast_to(RAW_OFFSETS[_BONES], v.shape), v)  # (T, 21, 4)
+    return g
+
+
 def hml_inverse_kinematics(joints: np.ndarray, smooth_forward: bool = False) -> np.ndarray:
     """HumanML3D's IK: joint positions (T, 22, 3) -> per-bone quaternions (T, 22, 4) (quirk 5).
 
-    Entry 0 is the root's yaw (identity at frame 0), entry j > 0 the rotation of bone j.
+    Entry 0 is the root's yaw (identity at frame 0), entry j > 0 the rotation of bone j relative to
+    the bone before it in its chain (the root's yaw for a chain's first bone). All bones at once:
+    the rotation chain ``rot`` of the original walk is each bone's global rotation (``_bone_rotations``).
     """
     joints = np.asarray(joints, dtype=np.float64)
     forward = _ik_forward(joints, smooth_forward)  # (T, 3)
     target = np.broadcast_to(np.array([0.0, 0.0, 1.0]), forward.shape)
     root_quat = qbetween(forward, target)  # (T, 4)
     root_quat[0] = np.array([1.0, 0.0, 0.0, 0.0])
-    quats = np.zeros(joints.shape[:-1] + (4,))
+    g = _bone_rotations(joints)  # (T, 22, 4)
+    g[:, 0] = root_quat
+    prev = np.where(_BONE_PREV[_BONES] < 0, 0, _BONE_PREV[_BONES])  # (21,) the rotation each bone is relative to
+    quats = np.empty_like(g)
     quats[:, 0] = root_quat
-    for chain in KINEMATIC_CHAIN:
-        rot = root_quat
-        for a, b in zip(chain[:-1], chain[1:], strict=True):
-            u = np.broadcast_to(RAW_OFFSETS[b], (len(joints), 3))
-            v = _unit(joints[:, b] - joints[:, a])
-            r_loc = qmul(qinv(rot), qbetween(u, v))
-            quats[:, b] = r_loc
-            rot = qmul(rot, r_loc)
+    quats[:, 1:] = qmul(qinv(g[:, prev]), g[:, 1:])  # (T, 21, 4)
     return quats
 
 
@@ -156,6 +184,15 @@ def hml_forward_kinematics(quats: np.ndarray, root_pos: np.ndarray, offsets: np.
         for a, b in zip(chain[:-1], chain[1:], strict=True):
             rot = qmul(rot, quats[:, b])
             joints[:, b] = qrot(rot, np.broadcast_to(offsets[b], (len(quats), 3))) + joints[:, a]
+    return joints
+
+
+def _place_bones(root: np.ndarray, bones: np.ndarray) -> np.ndarray:
+    """Root (T, 3) and bone vectors (T, 22, 3) (entry 0 unused) -> joints (T, 22, 3), chain by chain."""
+    joints = np.empty_like(bones)
+    joints[:, 0] = root
+    for b in _CHAIN_ORDER:  # a bone's start joint is placed before it
+        joints[:, b] = joints[:, _BONE_START[b]] + bones[:, b]
     return joints
 
 
@@ -176,8 +213,12 @@ def uniform_skeleton(positions: np.ndarray, target_offsets: np.ndarray | None = 
     src_leg = np.abs(src[knee]).max() + np.abs(src[ankle]).max()
     tgt_leg = np.abs(tgt[knee]).max() + np.abs(tgt[ankle]).max()
     scale = tgt_leg / max(src_leg, 1e-12)
-    quats = hml_inverse_kinematics(positions, smooth_forward=False)
-    return hml_forward_kinematics(quats, positions[:, 0] * scale, tgt)
+    # HumanML3D's FK(IK(positions)) onto tgt: each bone turned by the shortest arc from its raw rest
+    # direction onto its observed one, i.e. each bone's rotated target offset (one call for all bones).
+    g = _bone_rotations(positions)  # (T, 22, 4)
+    bones = np.zeros_like(positions)
+    bones[:, 1:] = qrot(g[:, 1:], np.broadcast_to(tgt[1:], positions[:, 1:].shape))  # (T, 21, 3)
+    return _place_bones(positions[:, 0] * scale, bones)
 
 
 def facing_rotation(pose: np.ndarray) -> np.ndarray:

@@ -36,6 +36,16 @@ from morphostyle.motion.rotations import matrix_to_quat, qbetween, qidentity, qi
 from morphostyle.motion.skeleton import Skeleton, children_of
 
 
+def depth_levels(parents: tuple[int, ...] | list[int]) -> list[np.ndarray]:
+    """Joints grouped by depth in the tree (level 0: the roots), each level's joints ascending; every
+    joint's parent is in an earlier level, so a level's joints can be computed together."""
+    depth: list[int] = []
+    for p in parents:
+        depth.append(0 if p < 0 else depth[p] + 1)
+    d = np.asarray(depth)
+    return [np.flatnonzero(d == k) for k in range(int(d.max()) + 1)] if len(d) else []
+
+
 def forward_kinematics(
     local_quats: np.ndarray,  # (..., J, 4)
     root_pos: np.ndarray,  # (..., 3)
@@ -44,8 +54,45 @@ def forward_kinematics(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Local rotations + root position -> (global positions (..., J, 3), global rotations (..., J, 4)).
 
-    Works on numpy arrays and torch tensors alike (torch keeps gradients).
+    Works on numpy arrays and torch tensors alike (torch keeps gradients). Numpy computes one tree
+    depth at a time (the same arithmetic per joint as a joint-by-joint walk).
     """
+    try:
+        import torch
+
+        if isinstance(local_quats, torch.Tensor):
+            return _forward_kinematics_walk(local_quats, root_pos, offsets, parents)
+    except ImportError:  # pragma: no cover
+        pass
+    local_quats = np.asarray(local_quats)
+    offsets = np.asarray(offsets)
+    root_pos = np.asarray(root_pos)
+    lead = np.broadcast_shapes(local_quats.shape[:-2], root_pos.shape[:-1], offsets.shape[:-2])
+    nj = len(parents)
+    dtype = np.result_type(local_quats, root_pos, offsets)
+    gpos = np.empty(lead + (nj, 3), dtype)
+    grot = np.empty(lead + (nj, 4), local_quats.dtype)
+    par = np.asarray(parents)
+    off = np.broadcast_to(offsets, lead + (nj, 3))
+    q = np.broadcast_to(local_quats, lead + (nj, 4))
+    for level in depth_levels(parents):
+        roots = level[par[level] < 0]
+        for j in roots:
+            grot[..., j, :] = q[..., j, :]
+            gpos[..., j, :] = root_pos + 0.0 * off[..., j, :]
+        kids = level[par[level] >= 0]
+        if kids.size:
+            pk = par[kids]
+            bone = off[..., kids, :] + 0.0 * root_pos[..., None, :]  # (..., n, 3)
+            gpos[..., kids, :] = gpos[..., pk, :] + qrot(grot[..., pk, :], bone)
+            grot[..., kids, :] = qmul(grot[..., pk, :], q[..., kids, :])
+    return gpos, grot
+
+
+def _forward_kinematics_walk(local_quats, root_pos, offsets, parents):
+    """``forward_kinematics`` joint by joint (the torch path: differentiable, no in-place writes)."""
+    import torch
+
     gpos = [None] * len(parents)
     grot = [None] * len(parents)
     for j, p in enumerate(parents):
@@ -56,14 +103,7 @@ def forward_kinematics(
         else:
             gpos[j] = gpos[p] + qrot(grot[p], off + 0.0 * root_pos)
             grot[j] = qmul(grot[p], local_quats[..., j, :])
-    try:
-        import torch
-
-        if isinstance(local_quats, torch.Tensor):
-            return torch.stack(gpos, dim=-2), torch.stack(grot, dim=-2)
-    except ImportError:  # pragma: no cover
-        pass
-    return np.stack(gpos, axis=-2), np.stack(grot, axis=-2)
+    return torch.stack(gpos, dim=-2), torch.stack(grot, dim=-2)
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -81,6 +121,8 @@ def inverse_kinematics(positions: np.ndarray, skeleton: Skeleton, eps: float = 1
     """Joint positions (..., J, 3) -> local rotations (..., J, 4) on ``skeleton`` (see module doc).
 
     The root position is ``positions[..., 0, :]``. Numpy only (data preparation and BVH export).
+    One tree depth at a time: the one-child joints of a level in one call (the same arithmetic per
+    joint as a joint-by-joint walk), branch joints (Kabsch) one by one.
     """
     positions = np.asarray(positions, dtype=np.float64)
     lead = positions.shape[:-2]
@@ -89,32 +131,51 @@ def inverse_kinematics(positions: np.ndarray, skeleton: Skeleton, eps: float = 1
         raise ValueError(f"positions {positions.shape} do not match a {nj}-joint skeleton")
     kids = children_of(skeleton.parents)
     offsets = skeleton.offsets
+    par = np.asarray(skeleton.parents)
     local = qidentity(lead + (nj,))
     glob = qidentity(lead + (nj,))
-    for j in range(nj):
-        p = skeleton.parents[j]
-        parent_rot = glob[..., p, :] if p >= 0 else qidentity(lead)
-        inv_parent = qinv(parent_rot)
-        ch = [c for c in kids[j] if np.linalg.norm(offsets[c]) > eps]
-        if not ch:
-            q_loc = qidentity(lead)
-        elif len(ch) == 1:
-            c = ch[0]
-            bone = positions[..., c, :] - positions[..., j, :]
-            d = qrot(inv_parent, bone)
+    nonzero = np.linalg.norm(offsets, axis=-1) > eps  # (J,) bones with a direction
+    live = [[c for c in kids[j] if nonzero[c]] for j in range(nj)]
+    for level in depth_levels(skeleton.parents):
+        single = np.asarray([j for j in level if len(live[j]) == 1 and par[j] >= 0], np.int64)
+        if single.size:  # (..., n, ...) for the n one-child joints of this level
+            child = np.asarray([live[j][0] for j in single], np.int64)
+            parent_rot = glob[..., par[single], :]  # (..., n, 4)
+            bone = positions[..., child, :] - positions[..., single, :]  # (..., n, 3)
+            d = qrot(qinv(parent_rot), bone)
             ok = np.linalg.norm(bone, axis=-1, keepdims=True) > eps
-            q_loc = qbetween(np.broadcast_to(offsets[c], d.shape), np.where(ok, d, offsets[c]))
-        else:
-            src = np.stack([offsets[c] for c in ch], axis=0)  # (K, 3)
-            bones = np.stack([positions[..., c, :] - positions[..., j, :] for c in ch], axis=-2)
-            norms = np.linalg.norm(bones, axis=-1, keepdims=True)
-            dirs = np.where(norms > eps, bones / np.maximum(norms, eps), 0.0)
-            lengths = np.linalg.norm(src, axis=-1)
-            unit_src = src / lengths[:, None]
-            d = qrot(inv_parent[..., None, :], dirs)  # (..., K, 3) in the parent's frame
-            q_loc = matrix_to_quat(_kabsch(unit_src, d, lengths))
-        local[..., j, :] = q_loc
-        glob[..., j, :] = qmul(parent_rot, q_loc)
+            q_loc = qbetween(np.broadcast_to(offsets[child], d.shape), np.where(ok, d, offsets[child]))
+            local[..., single, :] = q_loc
+            glob[..., single, :] = qmul(parent_rot, q_loc)
+        done = set(single.tolist())
+        for j in level:
+            if j in done:
+                continue
+            p = par[j]
+            ch = live[j]
+            if not ch:  # a leaf (or only zero-length children): identity, it moves nothing
+                if p >= 0:
+                    glob[..., j, :] = glob[..., p, :]
+                continue
+            parent_rot = glob[..., p, :] if p >= 0 else qidentity(lead)
+            inv_parent = qinv(parent_rot)
+            if len(ch) == 1:
+                c = ch[0]
+                bone = positions[..., c, :] - positions[..., j, :]
+                d = qrot(inv_parent, bone)
+                ok = np.linalg.norm(bone, axis=-1, keepdims=True) > eps
+                q_loc = qbetween(np.broadcast_to(offsets[c], d.shape), np.where(ok, d, offsets[c]))
+            else:
+                src = np.stack([offsets[c] for c in ch], axis=0)  # (K, 3)
+                bones = np.stack([positions[..., c, :] - positions[..., j, :] for c in ch], axis=-2)
+                norms = np.linalg.norm(bones, axis=-1, keepdims=True)
+                dirs = np.where(norms > eps, bones / np.maximum(norms, eps), 0.0)
+                lengths = np.linalg.norm(src, axis=-1)
+                unit_src = src / lengths[:, None]
+                d = qrot(inv_parent[..., None, :], dirs)  # (..., K, 3) in the parent's frame
+                q_loc = matrix_to_quat(_kabsch(unit_src, d, lengths))
+            local[..., j, :] = q_loc
+            glob[..., j, :] = qmul(parent_rot, q_loc)
     return local
 
 
