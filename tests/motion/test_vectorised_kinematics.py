@@ -60,7 +60,10 @@ def test_levelwise_fk_and_ik_equal_the_joint_walk() -> None:
     tp, tr = forward_kinematics(torch.tensor(q), torch.tensor(joints[:, 0]), torch.tensor(sk.offsets), sk.parents)
     np.testing.assert_allclose(pos, tp.numpy(), atol=1e-12)  # the walk (torch rounds its products its own way)
     np.testing.assert_allclose(rot, tr.numpy(), atol=1e-12)
-    assert np.abs(pos - joints).max() < 0.05  # FK(IK) reproduces the clip up to its noise off the rigid rest
+    clean = _clip(noise=0.0)  # a rigid clip: FK(IK) reproduces it
+    rigid = fit_branch_rest(clean, canonical_skeleton())
+    again, _ = forward_kinematics(inverse_kinematics(clean, rigid), clean[:, 0], rigid.offsets, rigid.parents)
+    assert np.abs(again - clean).max() < 1e-5
     # one frame and a (B, T) batch give what the (T,) call gives
     assert np.array_equal(inverse_kinematics(joints[7], sk), q[7])
     assert np.array_equal(inverse_kinematics(joints.reshape(2, 60, 22, 3), sk).reshape(q.shape), q)
