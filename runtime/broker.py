@@ -80,7 +80,8 @@ class Peer:
     backends: dict[int, zmq.Socket] = field(default_factory=dict)
     swallow_welcome: set[int] = field(default_factory=set)  # workers whose replayed hello is not answered yet
     next_seq: int = 0  # seq of the next message to this client
-    fanned: dict[str, list] = field(default_factory=dict)  # msg_id -> [workers yet to answer (set), replies]
+    fanned: dict[str, list] = field(default_factory=dict)  # msg_id -> [workers yet to answer (set), replies,
+    # the request's header]
     protocol: str = PROTOCOL_VERSION  # the version its welcome negotiated (what the broker's own errors use)
     last_seen: float = field(default_factory=time.monotonic)
 
@@ -241,7 +242,7 @@ class Broker(StepLoop):
             self._send(peer, self.owner[sid][1], payload)
         elif sid is None and mtype in FANNED_TYPES and len(peer.backends) > 1:
             if msg_id is not None:
-                peer.fanned[msg_id] = [set(peer.backends), []]
+                peer.fanned[msg_id] = [set(peer.backends), [], head]
             frames = [bytes(frame_view(f)) for f in payload]
             for w in list(peer.backends):
                 self._send(peer, w, frames)
@@ -409,8 +410,11 @@ class Broker(StepLoop):
                     left[0].discard(w)
                     if not left[0]:
                         del peer.fanned[msg_id]
-                        if left[1]:  # the live workers' answers (none: the request times out at the client)
+                        if left[1]:  # the live workers' answers
                             self._to_client(peer, self._merge(left[1]))
+                        else:  # every worker it went to stopped: answered here rather than left to time out
+                            self._refuse(peer, left[2], ErrorCode.OVERLOADED, "every worker this request went to "
+                                         "stopped before answering; retry later", retry_after_ms=NO_WORKER_RETRY_MS)
 
     def sweep(self, now: float) -> None:
         """Forget the clients silent for ``peer_idle_s`` (a live client heartbeats): close their worker

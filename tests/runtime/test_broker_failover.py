@@ -92,3 +92,40 @@ def test_the_only_worker_restarting_behind_the_broker_resumes_every_stream():
         run = push_streams(cl.broker["endpoint"], 4, 20.0, tag="rs", kill=(300, restart))
     assert intact(run), {k: len(v) for k, v in run["index"].items()}
     assert run["resumes"] >= 1
+
+
+def test_a_fanned_request_whose_workers_all_die_is_answered():
+    """A ``stats_request`` fanned to two workers that both stop before answering (frozen with SIGSTOP,
+    then killed) gets the broker's own ``overloaded`` with a retry hint, not silence until the client's
+    timeout."""
+    import signal
+    import time
+
+    from morphostyle.protocol.client import ClientError
+
+    with cluster(2, untrained=True) as cl:
+        broker = Broker([w["endpoint"] for w in cl.workers], bind="tcp://127.0.0.1:0", pub=None).run_in_thread()
+        try:
+            with Client(broker.endpoint, timeout=30, resume=False) as c:
+                c.open_stream("a")
+                c.open_stream("b")  # one stream per worker: the request fans out to both
+                assert sorted(w for _, w in broker.owner.values()) == [0, 1]
+                for p in cl.procs:
+                    p.send_signal(signal.SIGSTOP)
+                msg = c.stats_msg()
+                c.send(msg)
+                time.sleep(0.3)  # the request reached both (frozen) workers
+                for p in cl.procs:
+                    p.kill()
+                t0 = time.monotonic()
+                with pytest.raises(ClientError) as err:
+                    while True:  # the two streams' stream_lost come first
+                        got = c.recv(10.0)
+                        assert got is not None, "no answer to the fanned request"
+                        if isinstance(got, m.Error) and got.reply_to == msg.msg_id:
+                            raise ClientError(got)
+                assert err.value.code == ErrorCode.OVERLOADED.value
+                assert err.value.error.retry_after_ms and time.monotonic() - t0 < 10
+        finally:
+            broker.stop()
+            broker.join()
