@@ -88,7 +88,9 @@ class ClientCore:
         self.inbox: deque[m.Message] = deque()
         self.welcome: m.Welcome | None = None
         self.book = ResumeBook()  # what resuming the streams after a worker restart needs (protocol/resume.py)
-        self.stale_below = -1  # errors answering messages with a lower seq (sent before a resume) are dropped
+        # errors answering messages sent before a resume (a lower seq) are dropped: per stream (a broker's
+        # stream_lost resumes only some streams), and under None for the connection (a worker restart)
+        self.stale_below: dict[str | None, int] = {}
         self.last_sent = clock()
         self.resume_lost = False  # re-open streams a broker reports lost (``stream_lost``) by itself
         self.lost: dict[str, m.Error] = {}  # such streams waiting to be re-opened, with their stream_lost
@@ -98,8 +100,8 @@ class ClientCore:
         """A received message as the user sees it: None for the worker's unsolicited heartbeats, for
         errors answering what a restarted worker got before the resume and for a ``stream_lost`` this
         client resumes itself; frames renumbered (resume)."""
-        if (isinstance(msg, m.Error) and msg.offending_seq is not None and msg.offending_seq < self.stale_below
-                and msg.code in STALE_CODES):
+        if (isinstance(msg, m.Error) and msg.offending_seq is not None and msg.code in STALE_CODES
+                and msg.offending_seq < max(self.stale_below.get(None, -1), self.stale_below.get(msg.stream, -1))):
             return None
         self.note_refused(msg)
         if isinstance(msg, m.Heartbeat) and msg.reply_to is None:
@@ -290,7 +292,8 @@ class Client(ClientCore):
         self.resuming, self.down = True, False
         self.resume_calls += 1
         try:
-            self.stale_below = self.seq.next_seq
+            for key in ([None] if streams is None else streams):
+                self.stale_below[key] = self.seq.next_seq
             if streams is None:
                 self.lost.clear()
                 self.hello()

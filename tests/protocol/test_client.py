@@ -220,3 +220,22 @@ def test_welcome_names_the_models_default_alpha_and_the_client_uses_it(walk):
     finally:
         w.stop()
         w.join()
+
+
+def test_stale_errors_are_dropped_per_resumed_stream_only():
+    """After a broker's ``stream_lost`` resumes stream "a" alone, a stale error about "a" (answering a
+    message sent before the resume) is dropped, but the same error about the healthy stream "b" reaches
+    the user; after a worker restart (a resume of the connection) both are dropped."""
+    from morphostyle.protocol import messages as m
+    from morphostyle.protocol.client import ClientCore
+
+    core = ClientCore(lambda: 0.0, "t", 1.0)
+
+    def err(stream: str) -> m.Error:
+        return m.Error(code="out_of_order", message="x", fatal=False, stream=stream, offending_seq=3, seq=9, ts=0.0)
+
+    core.stale_below["a"] = 10  # what _resume(["a"]) records
+    assert core.note(err("a")) is None
+    assert core.note(err("b")) is not None
+    core.stale_below[None] = 10  # a full resume
+    assert core.note(err("b")) is None
