@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from morphostyle.errors import ConfigError
 from morphostyle.model.checkpoint import build_module
 from morphostyle.model.config import ModelConfig, get_config
 from morphostyle.model.train.common import (
@@ -193,7 +194,8 @@ def train_one(kind: str, s: TrainSettings, cfg, data: dict[str, WindowData], cap
     test = evaluate_aux(kind, model, data["test"], cap_emb, device) if dist.main else {}
     run.log({"step": steps, "test": test, "event": "done", "seconds": round(run.elapsed(), 1)})
     metrics = {"val": val, "test": test}
-    run.save_final(kind, model, metrics, {"steps": steps, "lr": ocfg.lr, "batch": ocfg.batch_size})
+    run.save_final(kind, model, metrics, {"steps": steps, "lr": ocfg.lr, "batch": ocfg.batch_size,
+                                          "exclude_dataset": s.exclude_dataset})
     if dist.main:
         (s.run_dir / f"{kind}.safetensors").write_bytes((run.dir / f"{kind}.safetensors").read_bytes())
     dist.barrier()
@@ -207,7 +209,8 @@ def train_aux(s: TrainSettings, resume: bool = False, kinds: tuple[str, ...] = K
     dist, device = init_distributed(s.device)
     cache, pool, fp = open_data(s)
     mean, std = cache.stats()
-    data = {sp: WindowData(load_clips(cache, pool, split_clips(cache, sp, s.limit_clips), s.progress and sp == "train"),
+    data = {sp: WindowData(load_clips(cache, pool, split_clips(cache, sp, s.limit_clips, s.exclude_dataset),
+                                      s.progress and sp == "train"),
                            mean, std) for sp in ("train", "val", "test")}
     # One caption list shared by the splits: index every split's captions into the train list's order.
     captions = sorted({t for d in data.values() for t in d.captions})
@@ -217,6 +220,11 @@ def train_aux(s: TrainSettings, resume: bool = False, kinds: tuple[str, ...] = K
         d.captions = captions
     with dist.main_first():  # rank 0 fills the embedding cache, the others read it
         cap_emb = torch.from_numpy(caption_embeddings(captions, CAPTIONS_CACHE)).to(device)
+    if s.kinds:
+        unknown = sorted(set(s.kinds.split(",")) - set(KINDS))
+        if unknown:
+            raise ConfigError(f"--kinds: unknown model(s) {', '.join(unknown)}", f"choose from {', '.join(KINDS)}")
+        kinds = tuple(k for k in kinds if k in s.kinds.split(","))
     out = {}
     for kind in kinds:
         if resume and (s.run_dir / f"{kind}.safetensors").is_file():

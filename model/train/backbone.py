@@ -135,8 +135,9 @@ def train_backbone(s: TrainSettings, resume: bool = False, model_config: ModelCo
     cache, pool, fp = open_data(s)
     steps = s.steps or DEFAULT_STEPS.get(cfg.name, 3000)
     ocfg = stage_optim(cfg.backbone_optim, s, steps)
-    train = WindowData(load_clips(cache, pool, split_clips(cache, "train", s.limit_clips), s.progress), *cache.stats())
-    val = WindowData(load_clips(cache, pool, split_clips(cache, "val", s.limit_clips)), *cache.stats())
+    clips = {sp: split_clips(cache, sp, s.limit_clips, s.exclude_dataset) for sp in ("train", "val")}
+    train = WindowData(load_clips(cache, pool, clips["train"], s.progress), *cache.stats())
+    val = WindowData(load_clips(cache, pool, clips["val"]), *cache.stats())
 
     model = build_backbone(cfg)
     model.set_normalization(torch.from_numpy(train.mean), torch.from_numpy(train.std))

@@ -114,6 +114,10 @@ def register(sub) -> None:
                    help="style stage: keep the style branch and presets every N steps in <run>/snapshots/<step>/ "
                         "(learning curves: morphostyle eval --parts sra --split val --weights <run>/snapshots/<step>)")
     p.add_argument("--jobs", type=int, default=2, help="pairs: worker processes")
+    p.add_argument("--exclude-dataset", dest="exclude_dataset", metavar="DATASET",
+                   help="leave-dataset-out: train without any clip of this dataset (bandai-1, bandai-2, cmu)")
+    p.add_argument("--kinds", help="aux: comma-separated models to train (default all: alignment, "
+                                   "style_classifier_a, style_classifier_b, content_classifier)")
     p.add_argument("--resume", action="store_true", help="continue from the run folder's last state")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",

@@ -72,6 +72,8 @@ class TrainSettings:
     limit_clips: int = 0  # use only the first N clips per split (tests)
     snapshot_every: int = 0  # style stage: keep style + presets every N steps in <run>/snapshots/<step>/ (0 = none)
     stop_after: int = 0  # stop (after saving the resume state) once this many steps are done; 0 = run to the end
+    exclude_dataset: str = ""  # leave-dataset-out: the stage sees no clip of this dataset (e.g. "bandai-1")
+    kinds: str = ""  # aux stage: comma-separated models to train (default all four), e.g. "style_classifier_b"
     progress: bool = True
 
     @property
@@ -344,8 +346,12 @@ def open_data(settings: TrainSettings):
     return cache, pool, fp
 
 
-def split_clips(cache, name: str, limit: int) -> list[dict]:
-    clips = cache.split(name)
+def split_clips(cache, name: str, limit: int, exclude_dataset: str = "") -> list[dict]:
+    """The clips of split ``name`` (at most ``limit`` per dataset when given), without ``exclude_dataset``'s."""
+    if exclude_dataset and exclude_dataset not in {c["dataset"] for c in cache.clips}:
+        known = ", ".join(sorted({c["dataset"] for c in cache.clips}))
+        raise DataError(f"--exclude-dataset {exclude_dataset!r}: no such dataset in the cache", f"one of: {known}")
+    clips = [c for c in cache.split(name) if c["dataset"] != exclude_dataset]
     if limit:
         by_ds: dict[str, list[dict]] = {}
         for c in clips:

@@ -267,7 +267,8 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
     dist, device = init_distributed(s.device)
     cache, pool, fp = open_data(s)
     mean, std = cache.stats()
-    data = {sp: WindowData(load_clips(cache, pool, split_clips(cache, sp, s.limit_clips), s.progress and sp == "train"),
+    data = {sp: WindowData(load_clips(cache, pool, split_clips(cache, sp, s.limit_clips, s.exclude_dataset),
+                                      s.progress and sp == "train"),
                            mean, std) for sp in ("train", "val")}
     captions = shared_captions(data)
     with dist.main_first():  # rank 0 fills the embedding cache, the others read it
@@ -290,7 +291,8 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
     trainer.step_count = start
     run.log({"step": start, "event": "start", "steps": steps, "batch": batch, "steps_per_epoch": steps_per_epoch,
              "optim": {"lr": ocfg.lr, "warmup": ocfg.warmup_steps, "batch": ocfg.batch_size},
-             "device": str(device), "weights": str(weights), **({"world_size": dist.world} if dist.active else {})})
+             "device": str(device), "weights": str(weights), **({"world_size": dist.world} if dist.active else {}),
+             **({"exclude_dataset": s.exclude_dataset} if s.exclude_dataset else {})})
     bar = tqdm(total=steps, initial=start, desc="style", unit="step", disable=not (s.progress and dist.main))
     val: dict[str, float] = {}
     for step in range(start, steps):
@@ -318,7 +320,8 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
     if not val and dist.main:
         val = validate(trainer, pairs["val"], cap_emb, device, batch, s.window)
     run.save_final("style", model.style, {"val": val}, {"steps": steps, "batch": batch, "window": s.window,
-                                                             "optim": {"lr": ocfg.lr, "warmup": ocfg.warmup_steps}})
+                                                             "optim": {"lr": ocfg.lr, "warmup": ocfg.warmup_steps},
+                                                             "exclude_dataset": s.exclude_dataset})
     if dist.main:
         write_presets(run.dir, model, data["train"], cap_emb, device, mean, std, fp)
     dist.barrier()

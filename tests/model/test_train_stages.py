@@ -186,3 +186,28 @@ def test_the_paper_configuration_trains_too(tiny_data):
     a = settings(tiny_data, "aux", "paper-aux", config="paper", steps=2, batch=2, window=16)
     train_aux(a, kinds=("alignment",), model_config=paper)
     assert (tiny_data / "paper-aux" / "alignment.safetensors").is_file()
+
+
+def test_leave_dataset_out_and_aux_kinds(tiny_data, weights_dir):
+    """``--exclude-dataset``: the stage's clips hold none of that dataset (a name that is not in the cache is
+    a clear error); ``--kinds``: the aux stage trains only the models named (an unknown name is an error)."""
+    from morphostyle.errors import ConfigError, DataError
+    from morphostyle.model.train.aux import train_aux
+    from morphostyle.model.train.common import split_clips
+    from morphostyle.motion.data.dataset import ClipCache
+
+    cache = ClipCache(tiny_data / "clips")
+    everything = split_clips(cache, "train", 0)
+    datasets = {c["dataset"] for c in everything}
+    assert len(datasets) > 1
+    left_out = sorted(datasets)[0]
+    kept = split_clips(cache, "train", 0, left_out)
+    assert kept and {c["dataset"] for c in kept} == datasets - {left_out}
+    with pytest.raises(DataError, match="no such dataset"):
+        split_clips(cache, "train", 0, "bandai-9")
+    s = settings(tiny_data, "aux", "aux-b", steps=2, exclude_dataset=left_out, kinds="style_classifier_b")
+    train_aux(s, model_config=TINY)
+    assert sorted(p.name for p in s.run_dir.glob("*.safetensors")) == ["style_classifier_b.safetensors"]
+    assert read_checkpoint(s.run_dir / "style_classifier_b.safetensors").extra["exclude_dataset"] == left_out
+    with pytest.raises(ConfigError, match="unknown model"):
+        train_aux(replace(s, kinds="style_classifier_c"), model_config=TINY)
