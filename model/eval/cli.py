@@ -20,8 +20,9 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-PART_CHOICES = ("backbone", "aux", "sra", "bvh", "general")  # = parts.PARTS (--help imports no torch)
-PART_ONLY = ("split", "alphas", "out", "data")  # options that only --parts reads
+PART_CHOICES = ("backbone", "aux", "sra", "bvh", "general", "lodo")  # = parts.PARTS (--help imports no torch)
+DEFAULT_PARTS = PART_CHOICES[:5]  # no part named: these (lodo needs weights trained without a dataset)
+PART_ONLY = ("split", "alphas", "out", "data", "lodo_dataset")  # options that only --parts reads
 REPORT_ONLY = ("report", "draw_set", "quick", "untrained", "ablation", "ablations", "references", "label_map",
                "set", "lco_steps", "judge_cache")  # options that --parts does not read
 
@@ -42,10 +43,10 @@ def _run_parts(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(2 if args.threads is None else args.threads)
     out = Path(args.out) if args.out else runs_dir("report")
-    run_parts(args.parts or list(PART_CHOICES), Path(args.weights or WEIGHTS_DIR),
+    run_parts(args.parts or list(DEFAULT_PARTS), Path(args.weights or WEIGHTS_DIR),
               ClipCache(args.cache or DEFAULT_CACHE), PairPool(args.pairs or DEFAULT_PAIRS),
               Path(args.data) if args.data else data_root(), out, args.split or "test",
-              tuple(args.alphas) if args.alphas else (0.0, 0.5, 1.0))
+              tuple(args.alphas) if args.alphas else (0.0, 0.5, 1.0), args.lodo_dataset or "bandai-1")
     return 0
 
 
@@ -186,12 +187,15 @@ def register(sub) -> None:
                    help="run these checks instead of the report: backbone (reconstruction, bones, codebook), aux "
                         "(alignment and classifier accuracies), sra (classifier B's requested-style rate and "
                         "content accuracy per alpha), bvh (a stylised test walk written as BVH and read back), "
-                        "general (CMU contents with every preset; nearest preset of test references per dataset); "
-                        "none named = all five")
+                        "general (CMU contents with every preset; nearest preset of test references per dataset), "
+                        "lodo (leave-dataset-out: --weights holds a style branch and B trained with "
+                        "--exclude-dataset); none named = the first five")
     g.add_argument("--split", choices=("train", "val", "test"),
                    help="split of the backbone/aux/sra parts (default test; val compares runs, keeping test for "
                         "the report)")
     g.add_argument("--alphas", nargs="+", type=float, metavar="ALPHA", help="sra: alphas (default 0 0.5 1)")
+    g.add_argument("--lodo-dataset", dest="lodo_dataset", metavar="DATASET",
+                   help="lodo: the dataset left out in training (default bandai-1)")
     g.add_argument("--out", metavar="DIR", help="folder of report.json (and bvh/) (default runs/report)")
     g.add_argument("--data", metavar="DIR", help="bvh: the motion data root (default: morphostyle's data root)")
     p.set_defaults(func=_run)

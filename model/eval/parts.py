@@ -22,6 +22,11 @@
   target bone lengths (max error, mm) and feet on the floor (lowest foot height over the clip, and the
   median over frames of the lower foot's height, cm).
 
+* ``general``: every CMU clip with every preset (B's requested-style rate) and the test references'
+  nearest preset, per dataset (``report_general``);
+* ``lodo``: leave-dataset-out, for a style branch and a B trained without one dataset (``report_lodo``;
+  ``--lodo-dataset``, default bandai-1; not part of the default set: it needs such weights).
+
 The backbone, aux and sra parts always run on the split given (``test`` by default); ``bvh`` always uses
 a test walk.
 """
@@ -43,7 +48,7 @@ from morphostyle.model.train.data import EVAL_WINDOW, PairPool, WindowData, capt
 from morphostyle.motion.data.dataset import ClipCache
 from morphostyle.motion.data.labels import STYLES
 
-PARTS = ("backbone", "aux", "sra", "bvh", "general")
+PARTS = ("backbone", "aux", "sra", "bvh", "general", "lodo")
 BVH_BODIES = ("child", "tall")
 
 
@@ -164,6 +169,66 @@ def report_general(weights: Path, cache: ClipCache, alpha: float | None = None, 
             "chance": 1 / len(names)}
 
 
+def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alpha: float | None = None,
+                batch: int = 64) -> dict:
+    """Leave-dataset-out: ``weights`` holds a style branch (style + presets) and a classifier B trained
+    without any clip of ``dataset`` (``morphostyle train style|aux --exclude-dataset``). Every clip of
+    ``dataset`` (all its splits: neither the branch nor B saw any) whose style is one both it and the other
+    datasets have is a content; each is stylised on the neutral body, at the shipped default alpha, with a
+    reference of every other such style from ``dataset`` (rotating through that style's clips); B's
+    requested-style rate and the content classifier's accuracy on the outputs, and how often the reference's
+    code lands nearest (cosine) the preset of its own style."""
+    from morphostyle.errors import DataError
+    from morphostyle.model.checkpoint import read_checkpoint
+
+    b_path = Stylizer.resolve_checkpoint(weights, "style_classifier_b.safetensors")
+    for name, path in (("style branch", weights / "style.safetensors"), ("classifier B", b_path)):
+        left = read_checkpoint(path).extra.get("exclude_dataset") if path.is_file() else None
+        if left != dataset:
+            raise DataError(f"the {name} at {path} was not trained without {dataset!r} (exclude_dataset: {left!r})",
+                            f"train it with --exclude-dataset {dataset} and put it in {weights}")
+    st = Stylizer.load(weights)
+    clf_b, _ = load_module(b_path, "style_classifier_b")
+    content_clf, _ = load_module(Stylizer.resolve_checkpoint(weights, "content_classifier.safetensors"),
+                                 "content_classifier")
+    from morphostyle.motion.data.labels import CONTENTS
+
+    others = {c["style"] for c in cache.split("train") if c["dataset"] != dataset and c.get("style")}
+    held = [c for c in cache.clips if c["dataset"] == dataset and c.get("style") in others]
+    shared = sorted({c["style"] for c in held})
+    by_style = {y: [c for c in held if c["style"] == y] for y in shared}
+    a = st.default_alpha if alpha is None else float(alpha)
+    beta = st.body("neutral").beta
+    codes = {c["clip_id"]: st.style_code(cache.load(c["clip_id"])["features"][:EVAL_WINDOW]) for c in held}
+    items, turn = [], dict.fromkeys(shared, 0)
+    for c in held:
+        for y in shared:
+            if y != c["style"]:
+                ref = by_style[y][turn[y] % len(by_style[y])]
+                turn[y] += 1
+                items.append((c, y, ref["clip_id"]))
+    hits = content_hits = content_n = 0
+    for k in range(0, len(items), batch):
+        chunk = items[k : k + batch]
+        wins = [cache.load(c["clip_id"])["features"][:EVAL_WINDOW] for c, _, _ in chunk]
+        outs = st.stylize_windows(wins, [codes[r] for _, _, r in chunk], [beta] * len(chunk), [a] * len(chunk))
+        for (c, y, _), o in zip(chunk, outs, strict=True):
+            n = max(4, len(o) - len(o) % 4)
+            x = st.normalize(o[:n])[None]
+            hits += STYLES[int(clf_b(x).argmax(1))] == y
+            if c.get("content") in CONTENTS:
+                content_n += 1
+                content_hits += CONTENTS[int(content_clf(x).argmax(1))] == c["content"]
+    names = [n for n in shared if n in st.presets]
+    presets = torch.stack([st.presets[n] for n in names])  # (P, S)
+    presets = presets / presets.norm(dim=1, keepdim=True)
+    near = [names[int((presets @ (codes[c["clip_id"]] / codes[c["clip_id"]].norm())).argmax())] == c["style"]
+            for c in held]
+    return {"dataset": dataset, "alpha": a, "styles": shared, "clips": len(held), "pairs": len(items),
+            "sra_requested": hits / max(len(items), 1), "content_accuracy": content_hits / max(content_n, 1),
+            "nearest_preset_accuracy": float(np.mean(near)) if near else 0.0, "chance": 1 / max(len(shared), 1)}
+
+
 def find_walk(cache: ClipCache) -> dict:
     """A Bandai test walk (neutral-style if there is one)."""
     walks = [c for c in cache.split("test") if c["dataset"].startswith("bandai") and c["content"] == "walk"]
@@ -208,7 +273,7 @@ def report_bvh(weights: Path, cache: ClipCache, out_dir: Path, data_root: Path) 
 
 
 def run_parts(parts: list[str], weights: Path, cache: ClipCache, pool: PairPool, data_root: Path, out: Path,
-              split: str = "test", alphas: tuple[float, ...] = (0.0, 0.5, 1.0)) -> dict:
+              split: str = "test", alphas: tuple[float, ...] = (0.0, 0.5, 1.0), lodo_dataset: str = "bandai-1") -> dict:
     """Run ``parts`` in order, printing each and rewriting ``out/report.json`` after each; returns the report."""
     out.mkdir(parents=True, exist_ok=True)
     data = split_data(cache, pool, split) if set(parts) & {"backbone", "aux", "sra"} else None
@@ -224,6 +289,8 @@ def run_parts(parts: list[str], weights: Path, cache: ClipCache, pool: PairPool,
             r = report_sra(weights, data, tuple(alphas))
         elif part == "general":
             r = report_general(weights, cache)
+        elif part == "lodo":
+            r = report_lodo(weights, cache, lodo_dataset)
         else:
             r = report_bvh(weights, cache, out / "bvh", data_root)
         r["seconds"] = round(time.perf_counter() - t0, 1)

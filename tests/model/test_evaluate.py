@@ -260,3 +260,30 @@ def test_parts_mode_of_the_eval_command(capsys, tmp_path, cache, built, shared_d
     assert 0.0 <= sra["alpha=0.5"]["sra_requested"] <= 1.0
     assert bvh["files"] == 2 * len(STYLES) == len(list((out / "bvh").glob("walk_*.bvh")))
     assert bvh["bone_err_max_mm"] < 1.0 and abs(bvh["lowest_foot_cm_range"][0]) < 0.1
+
+
+def test_lodo_part_needs_weights_trained_without_the_dataset(tmp_path, cache):
+    """The leave-dataset-out part refuses weights that saw the dataset, and measures a folder whose style
+    branch and classifier B say they were trained without it (here: the shipped ones re-labelled, so the
+    measurement path runs; the real ones come from ``train style|aux --exclude-dataset``)."""
+    import shutil
+
+    from morphostyle.errors import DataError
+    from morphostyle.model.checkpoint import WEIGHTS_DIR, load_module, read_checkpoint, save_checkpoint
+    from morphostyle.model.eval.parts import report_lodo
+
+    with pytest.raises(DataError, match="not trained without 'bandai-1'"):
+        report_lodo(WEIGHTS_DIR, cache, "bandai-1")
+    w = tmp_path / "lodo"
+    w.mkdir()
+    shutil.copy(WEIGHTS_DIR / "presets.safetensors", w)
+    for kind in ("style", "style_classifier_b"):
+        src = WEIGHTS_DIR / f"{kind}.safetensors"
+        module, ck = load_module(src, kind)
+        save_checkpoint(w / src.name, module, ck.config, kind, data_fingerprint=ck.data_fingerprint,
+                        extra={**ck.extra, "exclude_dataset": "bandai-1"})
+    assert read_checkpoint(w / "style.safetensors").extra["exclude_dataset"] == "bandai-1"
+    r = report_lodo(w, cache, "bandai-1")
+    assert r["clips"] > 0 and r["pairs"] == r["clips"] * (len(r["styles"]) - 1)
+    assert set(r["styles"]) <= set(STYLES) and "happy" not in r["styles"]  # only styles the other datasets have
+    assert 0.0 <= r["sra_requested"] <= 1.0 and 0.0 <= r["nearest_preset_accuracy"] <= 1.0
