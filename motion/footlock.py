@@ -25,6 +25,7 @@ previous frames left. So a clip processed in one call and the same clip processe
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -80,7 +81,7 @@ class ContactGate:
 
 @dataclass
 class _Lock:
-    target: np.ndarray | None = None  # (3,) where the joint is held
+    target: tuple[float, float, float] | None = None  # where the joint is held
     weight: float = 0.0  # current blend weight in [0, 1]
     active: bool = False  # the contact is on (ramping in or held) rather than releasing
 
@@ -90,32 +91,44 @@ def _normalize(v: np.ndarray, eps: float = 1e-9) -> np.ndarray:
     return v / np.maximum(n, eps)
 
 
-def two_bone_ik(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, goal: np.ndarray, l1: float, l2: float,
+def two_bone_ik(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, goal: np.ndarray, l1, l2,
                 max_reach: float = 0.999) -> tuple[np.ndarray, np.ndarray]:
-    """Knee and ankle (3,) that put the ankle at ``goal`` (or as near as the leg reaches) from a fixed hip.
+    """Knees and ankles (..., 3) that put the ankle at ``goal`` (or as near as the leg reaches) from a fixed
+    hip; every argument (..., 3) (``l1``, ``l2``: thigh and shin lengths, scalars or (...,)).
 
     The thigh keeps length ``l1`` and the shin ``l2`` exactly; the knee stays in the plane spanned by
     the hip-to-goal line and the knee's current bend direction (its swing plane).
     """
-    d_vec = goal - hip  # (3,)
-    d = float(np.linalg.norm(d_vec))
-    lo, hi = abs(l1 - l2) + 1e-6, (l1 + l2) * max_reach
-    u = d_vec / d if d > 1e-9 else _normalize(ankle - hip)
-    d = min(max(d, lo), hi)
+    hip, knee, ankle, goal = (np.asarray(v, np.float64) for v in (hip, knee, ankle, goal))
+    l1, l2 = np.asarray(l1, np.float64)[..., None], np.asarray(l2, np.float64)[..., None]  # (..., 1)
+    d_vec = goal - hip  # (..., 3)
+    d = np.linalg.norm(d_vec, axis=-1, keepdims=True)  # (..., 1)
+    lo, hi = np.abs(l1 - l2) + 1e-6, (l1 + l2) * max_reach
+    u = np.where(d > 1e-9, d_vec / np.where(d > 1e-9, d, 1.0), _normalize(ankle - hip))
+    d = np.minimum(np.maximum(d, lo), hi)
     goal = hip + u * d
     bend = knee - hip  # the current bend direction, made orthogonal to u
-    n = bend - u * float(bend @ u)
-    if np.linalg.norm(n) < 1e-9:  # a straight leg: bend forward (+Z) as a knee does
-        n = np.array([0.0, 0.0, 1.0]) - u * u[2]
+    n = bend - u * np.sum(bend * u, axis=-1, keepdims=True)
+    straight = np.linalg.norm(n, axis=-1, keepdims=True) < 1e-9  # a straight leg: bend forward (+Z) as a knee does
+    n = np.where(straight, np.array([0.0, 0.0, 1.0]) - u * u[..., 2:3], n)
     n = _normalize(n)
     cos_t = np.clip((l1 * l1 + d * d - l2 * l2) / (2 * l1 * d), -1.0, 1.0)
     new_knee = hip + l1 * (cos_t * u + np.sqrt(1.0 - cos_t * cos_t) * n)
     return new_knee, goal
 
 
+def _unit3(x: float, y: float, z: float, eps: float = 1e-9) -> tuple[float, float, float]:
+    n = max(math.sqrt(x * x + y * y + z * z), eps)
+    return x / n, y / n, z / n
+
+
 @dataclass
 class FootLocker:
-    """Frame-causal foot locking and floor for one stream (or one clip): ``process(positions, contacts)``."""
+    """Frame-causal foot locking and floor for one stream (or one clip): ``process(positions, contacts)``.
+
+    Two passes over a block: the contact gates, the locks, the feet's goals and how far the body is
+    lowered are sequential (each frame's state follows the last one's) and run on plain floats, frame by
+    frame; the legs' IK and the floor then run on every frame of the block at once."""
 
     bones: np.ndarray  # (22,) bone lengths of the skeleton the positions are on (bones[j] = |j - parent(j)|)
     cfg: FootLockConfig = field(default_factory=FootLockConfig)
@@ -129,22 +142,26 @@ class FootLocker:
         """(T, 22, 3) positions, (T, 4) contacts -> (T, 22, 3) with feet locked and above the floor.
 
         ``lengths`` (T, 22) gives per-frame bone lengths (a body fade); default the locker's ``bones``."""
-        out = np.array(positions, dtype=np.float64, copy=True)
-        for t in range(len(out)):
-            self._frame(out[t], contacts[t], self.bones if lengths is None else lengths[t])
+        out = np.array(positions, dtype=np.float64, copy=True)  # (T, 22, 3)
+        n = len(out)
+        if n == 0:
+            return out
+        bones = np.broadcast_to(self.bones if lengths is None else lengths, (n, len(self.bones)))  # (T, 22)
+        goals, locked, drops = self._plan(out, np.asarray(contacts, np.float64), bones)
+        self._reach(out, goals, locked, drops, bones)
         return out
 
     def contact_state(self) -> list[bool]:
         """Whether each of the four foot joints is locked now (for tests and the root tracker)."""
         return [lk.active for lk in self.locks]
 
-    def _update_lock(self, k: int, on: bool, free: np.ndarray, pinned: np.ndarray) -> None:
+    def _update_lock(self, k: int, on: bool, free: tuple, pinned: tuple) -> None:
         lk, cfg = self.locks[k], self.cfg
-        if on and lk.target is not None and np.linalg.norm((free - lk.target)[[0, 2]]) > cfg.max_drift:
+        if on and lk.target is not None and math.hypot(free[0] - lk.target[0], free[2] - lk.target[2]) > cfg.max_drift:
             on = False  # the model walked away from the lock: let go rather than stretch the leg
             self.gates[k].on = False
         if on and not lk.active:  # a new contact: hold it where it begins, on the floor
-            lk.target, lk.active = pinned.copy(), True
+            lk.target, lk.active = pinned, True
         elif not on and lk.active:
             lk.active = False
         if lk.active:
@@ -154,66 +171,91 @@ class FootLocker:
             if lk.weight == 0.0:
                 lk.target = None
 
-    def _frame(self, p: np.ndarray, c: np.ndarray, bones: np.ndarray) -> None:  # p (22, 3) modified in place
+    def _plan(self, p: np.ndarray, c: np.ndarray, bones: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The sequential pass over (T, 22, 3) positions: each foot's ankle and toe goals (T, 2, 2, 3), whether
+        each foot is locked (T, 2) and how far the body is lowered (T,), frame by frame on plain floats."""
         cfg = self.cfg
-        goals = []
-        for side in (0, 1):
-            ankle, toe = ANKLES[side], TOES[side]
-            a, t = p[ankle].copy(), p[toe].copy()
-            l_foot = float(bones[toe])
-            # where the foot would be planted now: shifted down so its lowest joint is on the floor
-            drop = min(a[1], t[1]) - cfg.floor
-            a_pin, t_pin = a - [0.0, drop, 0.0], t - [0.0, drop, 0.0]
-            for k, (free, pin) in enumerate(((a, a_pin), (t, t_pin))):
-                on = self.gates[2 * side + k].step(float(c[2 * side + k]))
-                self._update_lock(2 * side + k, on, free, pin)
-            la, lt = self.locks[2 * side], self.locks[2 * side + 1]
-            a_goal = a if la.target is None else (1 - la.weight) * a + la.weight * la.target
-            t_free = a_goal + (t - a)  # the toe moves rigidly with the ankle
-            t_goal = t_free if lt.target is None else (1 - lt.weight) * t_free + lt.weight * lt.target
-            # keep the foot's length exact: the less locked end gives way
-            if lt.weight > la.weight:
-                a_goal = t_goal + l_foot * _normalize(a_goal - t_goal)
-            else:
-                t_goal = a_goal + l_foot * _normalize(t_goal - a_goal)
-            goals.append((a_goal, t_goal, max(la.weight, lt.weight) > 0))
-        # lower the body (never raise it faster than max_rise) until both legs reach their locked ankles
-        need = 0.0
-        for side, (a_goal, _, locked) in enumerate(goals):
-            if not locked:
-                continue
-            v = a_goal - p[HIPS[side]]
-            reach = (float(bones[KNEES[side]]) + float(bones[ANKLES[side]])) * cfg.max_reach
-            h2 = float(v[0] ** 2 + v[2] ** 2)
-            if h2 < reach * reach:
-                need = max(need, -float(v[1]) - np.sqrt(reach * reach - h2))
-        self.drop = max(need, self.drop - cfg.max_rise, 0.0)
-        if self.drop > 0:
-            locked_targets = [(g[0].copy(), g[1].copy()) for g in goals]
-            p[:, 1] -= self.drop
-            goals = [(a_g, t_g, g[2]) for (a_g, t_g), g in zip(locked_targets, goals, strict=True)]
+        n = len(p)
+        feet = p[:, [ANKLES[0], TOES[0], ANKLES[1], TOES[1]]].tolist()  # (T, 4, 3) as lists
+        hips = p[:, list(HIPS)].tolist()  # (T, 2, 3)
+        cl = c.tolist()
+        bl = bones[:, [TOES[0], TOES[1], KNEES[0], KNEES[1], ANKLES[0], ANKLES[1]]].tolist()
+        goals = np.empty((n, 2, 2, 3))
+        locked = np.zeros((n, 2), bool)
+        drops = np.empty(n)
+        for t in range(n):
+            f, ct, b = feet[t], cl[t], bl[t]
+            need = 0.0
+            for side in (0, 1):
+                a, tt = f[2 * side], f[2 * side + 1]
+                l_foot = b[side]
+                # where the foot would be planted now: shifted down so its lowest joint is on the floor
+                drop = min(a[1], tt[1]) - cfg.floor
+                for k, free in enumerate((a, tt)):
+                    on = self.gates[2 * side + k].step(ct[2 * side + k])
+                    self._update_lock(2 * side + k, on, free, (free[0], free[1] - drop, free[2]))
+                la, lt = self.locks[2 * side], self.locks[2 * side + 1]
+                if la.target is None:
+                    ag = (a[0], a[1], a[2])
+                else:
+                    w = la.weight
+                    ag = tuple((1 - w) * a[i] + w * la.target[i] for i in range(3))
+                tf = tuple(ag[i] + (tt[i] - a[i]) for i in range(3))  # the toe moves rigidly with the ankle
+                if lt.target is None:
+                    tg = tf
+                else:
+                    w = lt.weight
+                    tg = tuple((1 - w) * tf[i] + w * lt.target[i] for i in range(3))
+                # keep the foot's length exact: the less locked end gives way
+                if lt.weight > la.weight:
+                    u = _unit3(ag[0] - tg[0], ag[1] - tg[1], ag[2] - tg[2])
+                    ag = tuple(tg[i] + l_foot * u[i] for i in range(3))
+                else:
+                    u = _unit3(tg[0] - ag[0], tg[1] - ag[1], tg[2] - ag[2])
+                    tg = tuple(ag[i] + l_foot * u[i] for i in range(3))
+                goals[t, side, 0], goals[t, side, 1] = ag, tg
+                on_foot = max(la.weight, lt.weight) > 0
+                locked[t, side] = on_foot
+                if on_foot:  # how far the body must come down for this leg to reach its locked ankle
+                    hip = hips[t][side]
+                    vx, vy, vz = ag[0] - hip[0], ag[1] - hip[1], ag[2] - hip[2]
+                    reach = (b[2 + side] + b[4 + side]) * cfg.max_reach
+                    h2 = vx * vx + vz * vz
+                    if h2 < reach * reach:
+                        need = max(need, -vy - math.sqrt(reach * reach - h2))
+            # lower the body (never raise it faster than max_rise) until both legs reach their locked ankles
+            self.drop = max(need, self.drop - cfg.max_rise, 0.0)
+            drops[t] = self.drop
+        return goals, locked, drops
+
+    def _reach(self, p: np.ndarray, goals: np.ndarray, locked: np.ndarray, drops: np.ndarray,
+               bones: np.ndarray) -> None:
+        """Every frame at once: the body lowered, the floor, the legs' IK to their goals; p (T, 22, 3) in place."""
+        floor = self.cfg.floor
+        p[:, :, 1] -= drops[:, None]
         for side in (0, 1):
             hip, knee, ankle, toe = HIPS[side], KNEES[side], ANKLES[side], TOES[side]
-            a_goal, t_goal, locked = goals[side]
-            a_goal, t_goal = a_goal.copy(), t_goal.copy()
-            if not locked:  # a free foot moves down with the body
-                a_goal[1] -= self.drop
-                t_goal[1] -= self.drop
-            l_foot = float(bones[toe])
-            # the floor: neither foot joint below it
-            for goal in (a_goal, t_goal):
-                goal[1] = max(goal[1], cfg.floor)
-            new_knee, a_reached = two_bone_ik(p[hip], p[knee], p[ankle], a_goal, float(bones[knee]),
-                                              float(bones[ankle]), cfg.max_reach)
+            a_goal, t_goal = goals[:, side, 0].copy(), goals[:, side, 1].copy()  # (T, 3)
+            free = ~locked[:, side]  # a free foot moves down with the body
+            a_goal[free, 1] -= drops[free]
+            t_goal[free, 1] -= drops[free]
+            a_goal[:, 1] = np.maximum(a_goal[:, 1], floor)  # the floor: neither foot joint below it
+            t_goal[:, 1] = np.maximum(t_goal[:, 1], floor)
+            l_foot = bones[:, toe][:, None]  # (T, 1)
+            new_knee, a_reached = two_bone_ik(p[:, hip], p[:, knee], p[:, ankle], a_goal, bones[:, knee],
+                                              bones[:, ankle], self.cfg.max_reach)
             # if the leg could not reach, the toe follows the reached ankle
             t_goal = t_goal + (a_reached - a_goal)
             t_goal = a_reached + l_foot * _normalize(t_goal - a_reached)
-            if t_goal[1] < cfg.floor:  # rotate the foot up about the ankle until the toe is on the floor
-                dy = cfg.floor - a_reached[1]
+            dy = floor - a_reached[:, 1:2]  # (T, 1)
+            # a toe below the floor: the foot turns up about the ankle until the toe is on it
+            up = (t_goal[:, 1:2] < floor) & (np.abs(dy) <= l_foot)  # (T, 1)
+            if up.any():
                 horiz = _normalize((t_goal - a_reached) * [1.0, 0.0, 1.0])
-                if abs(dy) <= l_foot:
-                    t_goal = a_reached + horiz * np.sqrt(l_foot * l_foot - dy * dy) + [0.0, dy, 0.0]
-            p[knee], p[ankle], p[toe] = new_knee, a_reached, t_goal
+                lifted = a_reached + horiz * np.sqrt(np.maximum(l_foot * l_foot - dy * dy, 0.0))
+                lifted[:, 1:2] += dy
+                t_goal = np.where(up, lifted, t_goal)
+            p[:, knee], p[:, ankle], p[:, toe] = new_knee, a_reached, t_goal
 
 
 @dataclass

@@ -105,3 +105,15 @@ def test_root_tracker_follows_at_bounded_speed() -> None:
     assert step.max() <= 1.0 / 20.0 + 1e-12  # at most 1 m/s of correction
     assert np.linalg.norm((out[-1, 0] - ref[-1])[[0, 2]]) < 1e-3
     assert np.allclose(out[:, :, 1], p[:, :, 1])  # horizontal only
+
+
+def test_two_bone_ik_batched_equals_one_by_one() -> None:
+    """The IK the locker runs on a whole block at once gives each frame what a call for that frame gives."""
+    rng = np.random.default_rng(4)
+    hip, knee, ankle, goal = (rng.normal(0, 0.3, (16, 3)) for _ in range(4))
+    l1, l2 = rng.uniform(0.3, 0.5, 16), rng.uniform(0.3, 0.5, 16)
+    k, a = two_bone_ik(hip, knee, ankle, goal, l1, l2)
+    for i in range(16):
+        ki, ai = two_bone_ik(hip[i], knee[i], ankle[i], goal[i], l1[i], l2[i])
+        np.testing.assert_allclose(k[i], ki, atol=1e-12)
+        np.testing.assert_allclose(a[i], ai, atol=1e-12)
