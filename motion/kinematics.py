@@ -179,6 +179,37 @@ def inverse_kinematics(positions: np.ndarray, skeleton: Skeleton, eps: float = 1
     return local
 
 
+def rigid_positions(positions: np.ndarray, rest: Skeleton, lengths: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    """``forward_kinematics(inverse_kinematics(positions, rest), ...)`` with ``rest``'s directions and the
+    per-frame bone ``lengths`` (T, J), computed directly: positions (T, J, 3) whose bones already have those
+    lengths keep every one-child bone (IK's shortest arc turns the rest direction exactly onto it), and
+    each branch joint's children move onto the branch's best-fit (Kabsch) rotation of their rest
+    directions, carrying their subtrees along. Equal to the IK/FK round trip up to rounding, at a fraction
+    of its cost."""
+    out = np.array(positions, dtype=np.float64, copy=True)  # (T, J, 3)
+    kids = children_of(rest.parents)
+    rest_len = rest.bone_lengths
+    nonzero = rest_len > eps
+    subtree = [[c] for c in range(rest.num_joints)]  # each joint's subtree, itself first
+    for j in reversed(range(rest.num_joints)):
+        p = rest.parents[j]
+        if p >= 0:
+            subtree[p] = [p] + [d for d in subtree[p][1:]] + subtree[j]
+    for j in range(rest.num_joints):
+        ch = [c for c in kids[j] if nonzero[c]]
+        if len(ch) < 2:
+            continue
+        unit_src = rest.offsets[ch] / rest_len[ch, None]  # (K, 3)
+        bones = out[:, ch] - out[:, j : j + 1]  # (T, K, 3)
+        norms = np.linalg.norm(bones, axis=-1, keepdims=True)
+        dirs = np.where(norms > eps, bones / np.maximum(norms, eps), 0.0)
+        rot = _kabsch(unit_src, dirs, rest_len[ch])  # (T, 3, 3)
+        for k, c in enumerate(ch):
+            new = out[:, j] + (rot @ unit_src[k]) * lengths[:, c : c + 1]  # (T, 3)
+            out[:, subtree[c]] += (new - out[:, c])[:, None]
+    return out
+
+
 def _branch_frame(primary: np.ndarray, lateral: np.ndarray, eps: float = 1e-9) -> np.ndarray:
     """Orthonormal frames (..., 3, 3) with columns (primary, lateral part orthogonal to it, cross)."""
     e1 = primary / np.maximum(np.linalg.norm(primary, axis=-1, keepdims=True), eps)

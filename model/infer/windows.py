@@ -59,7 +59,7 @@ from morphostyle.canonical import FPS
 from morphostyle.errors import ConfigError
 from morphostyle.motion import features as F
 from morphostyle.motion.footlock import TOES, FootLockConfig, FootLocker, RootTrackConfig, RootTracker
-from morphostyle.motion.kinematics import fit_branch_rest, forward_kinematics, inverse_kinematics
+from morphostyle.motion.kinematics import fit_branch_rest, forward_kinematics, inverse_kinematics, rigid_positions
 from morphostyle.motion.retarget import replay_directions
 from morphostyle.motion.rotations import qbetween, qinv, qmul, qnormalize, qrot
 from morphostyle.motion.skeleton import NUM_JOINTS, PARENTS, Skeleton
@@ -375,7 +375,7 @@ class Finisher:
                 self.locker = FootLocker(skeleton.bone_lengths, replace(cfg.lock, floor=self.floor))
             # lock the feet of the rigid body FK will draw (branch joints such as the hips made rigid), so
             # that FK after the final IK puts the locked feet exactly where they were locked
-            pos = pose(solve_rotations(pos, rest), pos[:, 0], self.rest_dirs, lengths)  # (N, 22, 3)
+            pos = rigid_positions(pos, rest, lengths)  # (N, 22, 3): FK(IK(pos)), computed directly
             pos = self.locker.process(pos, contacts, lengths)  # (N, 22, 3), leg bones exact
         rot = solve_rotations(pos, rest)  # (N, 22, 4)
         root = pos[:, 0].copy()  # (N, 3)

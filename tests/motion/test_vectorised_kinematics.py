@@ -67,3 +67,21 @@ def test_levelwise_fk_and_ik_equal_the_joint_walk() -> None:
     # one frame and a (B, T) batch give what the (T,) call gives
     assert np.array_equal(inverse_kinematics(joints[7], sk), q[7])
     assert np.array_equal(inverse_kinematics(joints.reshape(2, 60, 22, 3), sk).reshape(q.shape), q)
+
+
+def test_rigid_positions_equal_the_ik_fk_round_trip() -> None:
+    """``rigid_positions`` (what the finishing runs before foot locking) equals FK(IK(p)) on the rest's
+    directions with per-frame lengths, for a noisy clip whose branches are not rigid."""
+    from morphostyle.model.infer.windows import exact_bones, pose, solve_rotations
+    from morphostyle.motion.kinematics import rigid_positions
+
+    sk = canonical_skeleton()
+    lengths = np.broadcast_to(sk.bone_lengths * 1.1, (120, 22)).copy()
+    lengths[:, 5] *= np.linspace(1.0, 1.05, 120)  # a body fade: lengths change over the frames
+    pos = exact_bones(_clip(noise=0.02), lengths)
+    rest_dirs = fit_branch_rest(pos, sk)
+    rest = rest_dirs.with_bone_lengths(sk.bone_lengths)
+    want = pose(solve_rotations(pos, rest), pos[:, 0], rest_dirs, lengths)
+    got = rigid_positions(pos, rest, lengths)
+    assert np.abs(got - want).max() < 1e-12
+    assert np.abs(got - pos).max() > 1e-3  # the branches really moved
