@@ -198,6 +198,31 @@ def capacity(st, report: BenchReport, cfg: BenchConfig) -> None:
                    note + (" (estimated)" if cfg.quick else ""))
 
 
+def precision(st, report: BenchReport, cfg: BenchConfig) -> None:
+    """bf16 against fp32 on the same model, one run each: chunk-mode capacity and how far the output moves
+    (mean joint distance over a walk, root-aligned)."""
+    import dataclasses
+
+    from morphostyle.model.infer.stylizer import Stylizer
+
+    bf = Stylizer(st.model, {k: v.cpu().numpy() for k, v in st.presets.items()}, st.checkpoint_id,
+                  dataclasses.replace(st.config, precision="bf16"))
+    secs = 6.0 if cfg.quick else 30.0
+    _, a = simulate(st, 1, secs, "chunk", True, True, 0, 0)
+    _, b = simulate(bf, 1, secs, "chunk", True, True, 0, 0)
+    pa, pb = a["positions"], b["positions"]
+    k = min(len(pa), len(pb))
+    rel = float(np.linalg.norm((pa[:k] - pa[:k, :1]) - (pb[:k] - pb[:k, :1]), axis=-1).mean())
+    n0 = 4 if cfg.quick else 16
+    found = {}
+    for name, s in (("bf16", bf), ("fp32", st), ("bf16", bf), ("fp32", st)):  # alternating, best of two
+        dt, _ = simulate(s, n0, cfg.capacity_seconds, "chunk", True, True, 0, 0)
+        found[name] = max(found.get(name, 0.0), n0 * cfg.capacity_seconds / dt)
+    report.add("chunk-mode streams in real time, bf16 (naive column: fp32)", round(found["bf16"], 1),
+               round(found["fp32"], 1), "streams", f"estimated from {n0} streams; output moves "
+               f"{rel * 1000:.1f} mm root-aligned against fp32")
+
+
 def tradeoff(st, report: BenchReport, cfg: BenchConfig) -> None:
     secs = 6.0 if cfg.quick else 30.0
     _, ref = simulate(st, 1, secs, "chunk", True, True, 0, 0)
@@ -442,6 +467,8 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> BenchReport:
     machine = f"{platform.machine()}, {threading.active_count()} threads, torch threads 1, device {st.device}"
     chunk_latency(st, report, 3 if cfg.quick else 20)
     capacity(st, report, cfg)
+    if st.device.type == "cpu":
+        precision(st, report, cfg)
     sockets(st, report, cfg, "chunk")
     sockets(st, report, cfg, "stream")
     sockets(st, report, cfg, "stream", cfg.live_hop, cfg.live_lookahead, "live")

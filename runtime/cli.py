@@ -22,7 +22,7 @@ def _stylizer(args: argparse.Namespace):
 
     if getattr(args, "threads", None):
         torch.set_num_threads(args.threads)
-    cfg = StylizerConfig(device=args.device)
+    cfg = StylizerConfig(device=args.device, precision=getattr(args, "precision", "fp32"))
     if args.untrained:
         return Stylizer.untrained(config=cfg)
     weights = getattr(args, "weights", None)
@@ -199,6 +199,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "style branch)")
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
     p.add_argument("--max-batch", type=int, default=32, help="model windows per forward pass")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                   help="forward passes in fp32 (default, exact) or under bfloat16 autocast (faster on CPUs with "
+                        "AVX512-BF16/AMX; outputs move by a few mm, see docs/runtime.md)")
     p.add_argument("--heartbeat", type=float, default=5.0, help="heartbeat interval declared in welcome (s)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--record", default=None, help="also write every message to this session file")

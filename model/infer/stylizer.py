@@ -57,6 +57,8 @@ class StylizerConfig:
     style_cache: int = 256  # style codes kept (LRU)
     body_cache: int = 64  # bodies kept (LRU)
     device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
+    precision: str = "fp32"  # "bf16": forward passes under bfloat16 autocast (faster on CPUs with AVX512-BF16 or
+    # AMX and on GPUs; outputs move by a few mm: docs/runtime.md); "fp32" is exact
     # finishing beyond exact bones: foot locking, floor, root tracking (windows.FinishConfig); offline the
     # output root follows the input's root path ("source"), so a restyled clip stays where the input went
     finish: W.FinishConfig = field(default_factory=lambda: W.FinishConfig(root="source"))
@@ -94,12 +96,14 @@ class Stylizer:
                               f"{model.cfg.downsample}")
         if not 0 <= config.overlap < config.chunk:
             raise ConfigError(f"overlap {config.overlap} must be in [0, chunk {config.chunk})")
+        if config.precision not in ("fp32", "bf16"):
+            raise ConfigError(f"unknown precision {config.precision!r}", "use fp32 or bf16")
         self.config = config
         self.device = resolve_device(config.device)
         self.model = model.to(self.device).eval()
         self.presets = {k: torch.as_tensor(np.asarray(v, np.float32), device=self.device)
                         for k, v in style_presets.items()}  # label -> (S,)
-        self.checkpoint_id = checkpoint_id
+        self.checkpoint_id = checkpoint_id + ("+bf16" if config.precision == "bf16" else "")  # what computes
         self.plan = W.WindowPlan.chunked(config.overlap, config.chunk)
         self.styles: LRU[torch.Tensor] = LRU(config.style_cache)  # style codes by (reference, caption, checkpoint)
         self.bodies: LRU[Body] = LRU(config.body_cache)  # bodies by spec
@@ -323,8 +327,9 @@ class Stylizer:
         s = torch.stack([st.to(self.device) for st in styles])  # (B, S)
         beta = torch.as_tensor(np.stack(betas).astype(np.float32), device=self.device)  # (B, 6)
         alpha = torch.as_tensor(np.asarray(alphas, np.float32), device=self.device)[:, None, None]  # (B, 1, 1)
-        out = self.model.stylize(x, s, beta, alpha)[0]  # (B, W, 263)
-        raw = self.denormalize(out)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bf16"):
+            out = self.model.stylize(x, s, beta, alpha)[0]  # (B, W, 263)
+        raw = self.denormalize(out.float())
         return [raw[i, : len(w)] for i, w in enumerate(windows)]
 
     def check_alpha(self, alpha: float | None) -> float:

@@ -127,3 +127,20 @@ def test_one_bounded_cache_per_kind():
     a = st.body(Skeleton(sk.names, sk.parents, sk.offsets * 1.1))  # a target skeleton is a body spec too
     assert st.body(Skeleton(sk.names, sk.parents, sk.offsets * 1.1)) is a and a.label == "skeleton"
     assert np.allclose(a.skeleton.bone_lengths, sk.bone_lengths * 1.1)
+
+
+def test_bf16_precision_is_close_to_fp32_and_says_so():
+    """``StylizerConfig(precision="bf16")`` runs the forward pass under bfloat16 autocast: outputs close to
+    fp32's (not equal), its checkpoint id says bf16 (sessions and welcome tell what computed), and an unknown
+    precision is refused."""
+    fp = Stylizer.untrained(config=StylizerConfig(device="cpu"))
+    bf = Stylizer.untrained(config=StylizerConfig(device="cpu", precision="bf16"))
+    rng = np.random.default_rng(0)
+    wins = [rng.normal(0, 1, (196, 263)).astype(np.float32) * fp.std.numpy() + fp.mean.numpy() for _ in range(3)]
+    args = ([fp.presets["elderly"]] * 3, [fp.body("tall").beta] * 3, [1.0] * 3)
+    a, b = fp.stylize_windows(wins, *args), bf.stylize_windows(wins, *args)
+    diff = [float(np.abs((x - y) / fp.std.numpy()).mean()) for x, y in zip(a, b, strict=True)]
+    assert all(0 < d < 0.05 for d in diff), diff
+    assert bf.checkpoint_id == fp.checkpoint_id + "+bf16" and all(o.dtype == np.float32 for o in b)
+    with pytest.raises(ConfigError, match="precision"):
+        Stylizer.untrained(config=StylizerConfig(device="cpu", precision="int4"))
