@@ -15,17 +15,9 @@ export OMP_WAIT_POLICY=PASSIVE HF_HUB_OFFLINE=1
 STEPS=${STEPS:-2400} SNAP=${SNAP:-400} RUNS=${RUNS:-runs} THREADS=${THREADS:-1}
 PY=${PYTHON:-python}
 
-# The shipped run's overrides (model/weights/README.md); each candidate adds its change.
-SHIPPED="--lr 3e-4 --set loss.w_style=1.0 --set loss.style_ramp_epochs=0 --set loss.w_supcon=0.5 --set loss.w_content=1.0"
-declare -A CHANGE=(
-    [base]=""                                                            # the shipped recipe (paper design)
-    [film]="--set mpsm.decoder_film=true"                                # style also FiLM-modulates the decoder
-    [film-code2]="--set mpsm.decoder_film=true --set loss.w_rec_code=2.0"  # + latent target E(x*) weighted up
-    [code2]="--set loss.w_rec_code=2.0"                                  # latent target alone
-    [film-code4]="--set mpsm.decoder_film=true --set loss.w_rec_code=4.0"  # the latent target weighted up further
-    [film-tune]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true"  # + the branch's own decoder, fine-tuned
-    [tune]="--set mpsm.decoder_tune=true"                                # paper design + its own decoder, fine-tuned
-)
+# The recipes (the shipped run's overrides and each candidate's change): scripts/style_recipes.sh.
+# shellcheck source=scripts/style_recipes.sh
+source scripts/style_recipes.sh
 
 one() {
     local name=$1 run=$RUNS/exp-$1 resume=""
