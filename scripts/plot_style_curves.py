@@ -1,6 +1,10 @@
 """Learning curves of style-stage experiments (scripts/style_experiments.sh) on the validation split.
 
     python scripts/plot_style_curves.py runs/exp-base runs/exp-film ... [-o docs/img/style_curves.png]
+    python scripts/plot_style_curves.py runs/exp-film-tune --store docs/style_curves.json
+
+``--store FILE`` keeps every run's curve in a JSON file (runs measured on an earlier machine, whose folders
+are gone, stay in the picture): the runs given replace their entries, the file's other runs are plotted too.
 
 For every run folder: classifier B's requested-style rate and the content classifier's accuracy at
 alpha 0.5 and 1 for each measured snapshot (``val-STEP/report.json``, written by the evaluation's
@@ -42,26 +46,31 @@ def curves(run: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("runs", nargs="*", type=Path)
     ap.add_argument("-o", "--out", type=Path, default=Path("docs/img/style_curves.png"))
+    ap.add_argument("--store", type=Path, default=None, help="JSON of every run's curve, read and rewritten")
     args = ap.parse_args(argv)
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = {r.name.removeprefix("exp-"): curves(r) for r in args.runs}
+    data = json.loads(args.store.read_text()) if args.store and args.store.is_file() else {}
+    data.update({r.name.removeprefix("exp-"): curves(r) for r in args.runs})
+    if args.store:
+        args.store.write_text(json.dumps(data, indent=1) + "\n")
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    for name, c in data.items():
+    for i, (name, c) in enumerate(data.items()):
         steps = [r["step"] for r in c["rows"]]
+        color = f"C{i % 10}"  # one colour per run; solid alpha 0.5, dashed alpha 1
         for a, ls in (("0.5", "-"), ("1", "--")):
             if any(f"sra@{a}" in r for r in c["rows"]):
-                line = axes[0].plot(steps, [r.get(f"sra@{a}") for r in c["rows"]], ls, marker="o",
-                                    label=f"{name}, alpha {a}")[0]
+                axes[0].plot(steps, [r.get(f"sra@{a}") for r in c["rows"]], ls, marker="o", color=color,
+                             label=f"{name}, alpha {a}")
                 axes[1].plot(steps, [r.get(f"content@{a}") for r in c["rows"]], ls, marker="o",
-                             color=line.get_color(), label=f"{name}, alpha {a}")
+                             color=color, label=f"{name}, alpha {a}")
         if c["acc_a"]:
-            axes[2].plot(*zip(*c["acc_a"], strict=True), marker=".", label=name)
+            axes[2].plot(*zip(*c["acc_a"], strict=True), marker=".", color=color, label=name)
     axes[0].set(title="classifier B: requested style (val, %)", xlabel="step")
     axes[1].set(title="content accuracy (val, %)", xlabel="step")
     axes[2].set(title="classifier A on stylised val windows (%)", xlabel="step")

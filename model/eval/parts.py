@@ -7,6 +7,8 @@
 * ``backbone``: reconstruction MPJPE (mm, root-relative and global), bone-length error against the
   target body (cm), codebook perplexity and fraction of the 1,000 codes used, on the first 196 rows
   of every clip of the split on every pool body (shorter clips edge-padded, padded rows not counted);
+  when the style branch has its own decoder (``mpsm.decoder_tune``), the same through it
+  (``tuned_decoder``: the model's plain reconstruction);
 * ``aux``: alignment R@1/R@3 (groups of 32) and the accuracies of style classifiers A, B and the
   content classifier (every clip of the split on every pool body);
 * ``sra``: for each labelled clip (first <= 196 rows, on its first sampled pool body) and each
@@ -61,7 +63,15 @@ def report_backbone(weights: Path, data: WindowData) -> dict:
     from morphostyle.model.train.backbone import evaluate_backbone
 
     model, _ = load_module(weights / "backbone.safetensors", "backbone")
-    return evaluate_backbone(model, data, torch.device("cpu"), all_bodies=True)
+    out = evaluate_backbone(model, data, torch.device("cpu"), all_bodies=True)
+    style_path = weights / "style.safetensors"
+    if style_path.is_file():  # a style branch with its own decoder: the plain reconstruction goes through it
+        branch, ck = load_module(style_path, "style")
+        if branch.tuned is not None:
+            model.shape_embed.load_state_dict(branch.tuned.shape_embed.state_dict())
+            model.decoder.load_state_dict(branch.tuned.decoder.state_dict())
+            out["tuned_decoder"] = evaluate_backbone(model, data, torch.device("cpu"), all_bodies=True)
+    return out
 
 
 def report_aux(weights: Path, data: WindowData) -> dict:
