@@ -11,5 +11,6 @@ declare -A CHANGE=(
     [film-code4]="--set mpsm.decoder_film=true --set loss.w_rec_code=4.0"  # the latent target weighted up further
     [film-tune]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true"  # + the branch's own decoder, fine-tuned
     [tune]="--set mpsm.decoder_tune=true"                                # paper design + its own decoder, fine-tuned
+    [film-tune-p4]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0"  # L_plain x4
 )
 
