@@ -1,5 +1,6 @@
 """Render docs/img/results.png: a real Bandai walk (input) and the shipped model's output for two
-style/body pairs, side by side, at three moments of the clip (``python scripts/render_results.py``)."""
+style/body pairs at the model's default strength, side by side, at three moments of the clip
+(``python scripts/render_results.py``)."""
 
 from __future__ import annotations
 
@@ -23,13 +24,14 @@ PAIRS = (("elderly", "child"), ("exhausted", "tall"))
 def main() -> int:
     st = Stylizer.load()
     walk = load_canonical(WALK).positions  # (T, 22, 3)
-    outs = [st.stylize(walk, style, body, 1.0).joints for style, body in PAIRS]
+    alpha = st.default_alpha  # what a user gets without asking
+    outs = [st.stylize(walk, style, body, alpha).joints for style, body in PAIRS]
     r = Renderer(480, 360, headless=True)
     tiles = []
     for t in (40, 90, 140):
         actors = [Actor(walk[t] - walk[t, 0] * [1, 0, 1], "input (normal walk)")]
         actors += [Actor(o[t] - o[t, 0] * [1, 0, 1], f"{s} / {b}") for o, (s, b) in zip(outs, PAIRS, strict=True)]
-        tiles.append(r.render_frame(side_by_side(actors, 1.0), Overlay.status(style="alpha 1.0", body=f"frame {t}")))
+        tiles.append(r.render_frame(side_by_side(actors, 1.0), Overlay.status(style=f"alpha {alpha:g}", body=f"frame {t}")))
     out = REPO / "docs" / "img" / "results.png"
     Image.fromarray(np.concatenate(tiles, axis=1)).save(out)
     print(f"wrote {out} (checkpoint {st.checkpoint_id})")
