@@ -45,8 +45,13 @@ SECTIONS: dict[str, tuple[str, ...]] = {
 
 
 def code_revision(repo: Path | None = None) -> str | None:
-    """``git rev-parse HEAD`` of the source tree (``+dirty`` if modified), or None outside git."""
+    """``git rev-parse HEAD`` of the source tree (``+dirty`` if modified); outside git (an installed copy, e.g.
+    a long run from a ``git archive`` of a commit), ``$MORPHOSTYLE_CODE_REVISION`` when set, else None."""
+    import os
+
     repo = repo or Path(__file__).resolve().parents[1]
+    if not (repo / ".git").exists() and os.environ.get("MORPHOSTYLE_CODE_REVISION"):
+        return os.environ["MORPHOSTYLE_CODE_REVISION"]
     try:
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, timeout=5)
         if rev.returncode != 0:
