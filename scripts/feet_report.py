@@ -1,6 +1,6 @@
 """Feet, floor, root and rest-pose measures of the shipped model's output on real clips, offline and streamed.
 
-    python scripts/feet_report.py [--cache DIR] [--clips 3] [--out docs/feet.json] [--quick]
+    python scripts/feet_report.py [--cache DIR] [--clips 3] [--out docs/feet.json] [--quick] [--weights DIR]
 
 Clips: the Bandai test split's walks and runs (every walk/run content), the CMU clips (another rig,
 other performers), and for stillness the Bandai test takes whose root barely moves (raise-up and
@@ -138,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clips", type=int, default=3, help="walk/run clips per preset x body")
     ap.add_argument("--out", default="docs/feet.json")
     ap.add_argument("--quick", action="store_true", help="two presets, one body (a smoke run)")
+    ap.add_argument("--weights", default=None, help="a checkpoint folder or shipped variant (default: the shipped)")
     args = ap.parse_args(argv)
     import torch
 
@@ -149,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     gait = [c for c in test if c["dataset"].startswith("bandai") and c["content"].split("-")[0] in ("walk", "run")]
     cmu = [c for c in cache.clips if c["dataset"] == "cmu"]
     still = [c for c in test if c["dataset"].startswith("bandai") and c["content"].startswith(("raise-up", "wave"))]
-    st = Stylizer.load()
+    st = Stylizer.load(args.weights) if args.weights else Stylizer.load()
     presets = sorted(st.presets)[: 2 if args.quick else None]
     bodies = BODIES[:1] if args.quick else BODIES
     rows: list[dict] = []
