@@ -38,6 +38,7 @@ stage aux style_classifier_b "$RUN/aux" --kinds style_classifier_b
 mkdir -p "$RUN/weights"
 cp -f "$RUN/style/style.safetensors" "$RUN/style/presets.safetensors" "$RUN/aux/style_classifier_b.safetensors" \
     "$RUN/weights/"
-$PY -m morphostyle.cli eval --parts lodo --lodo-dataset "$DATASET" --weights "$RUN/weights" --out "$RUN/report" \
+ALPHA=${ALPHA:-$($PY -c "from morphostyle.model.infer.stylizer import Stylizer; print(Stylizer.load().default_alpha)")}  # the shipped default
+$PY -m morphostyle.cli eval --parts lodo --lodo-dataset "$DATASET" --weights "$RUN/weights" --out "$RUN/report" --alphas "$ALPHA" \
     --threads "$THREADS" >> "$RUN/eval.out" 2>&1
 echo "lodo $RECIPE without $DATASET: $RUN/report/report.json"

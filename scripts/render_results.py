@@ -31,7 +31,8 @@ def main() -> int:
     for t in (40, 90, 140):
         actors = [Actor(walk[t] - walk[t, 0] * [1, 0, 1], "input (normal walk)")]
         actors += [Actor(o[t] - o[t, 0] * [1, 0, 1], f"{s} / {b}") for o, (s, b) in zip(outs, PAIRS, strict=True)]
-        tiles.append(r.render_frame(side_by_side(actors, 1.0), Overlay.status(style=f"alpha {alpha:g}", body=f"frame {t}")))
+        label = Overlay.status(style=f"alpha {alpha:g}", body=f"frame {t}")
+        tiles.append(r.render_frame(side_by_side(actors, 1.0), label))
     out = REPO / "docs" / "img" / "results.png"
     Image.fromarray(np.concatenate(tiles, axis=1)).save(out)
     print(f"wrote {out} (checkpoint {st.checkpoint_id})")

@@ -46,7 +46,8 @@ def _run_parts(args: argparse.Namespace) -> int:
     run_parts(args.parts or list(DEFAULT_PARTS), Path(args.weights or WEIGHTS_DIR),
               ClipCache(args.cache or DEFAULT_CACHE), PairPool(args.pairs or DEFAULT_PAIRS),
               Path(args.data) if args.data else data_root(), out, args.split or "test",
-              tuple(args.alphas) if args.alphas else (0.0, 0.5, 1.0), args.lodo_dataset or "bandai-1")
+              tuple(args.alphas) if args.alphas else (0.0, 0.5, 1.0), args.lodo_dataset or "bandai-1",
+              args.alphas[0] if args.alphas else None)
     return 0
 
 
@@ -193,7 +194,8 @@ def register(sub) -> None:
     g.add_argument("--split", choices=("train", "val", "test"),
                    help="split of the backbone/aux/sra parts (default test; val compares runs, keeping test for "
                         "the report)")
-    g.add_argument("--alphas", nargs="+", type=float, metavar="ALPHA", help="sra: alphas (default 0 0.5 1)")
+    g.add_argument("--alphas", nargs="+", type=float, metavar="ALPHA",
+                   help="sra: alphas (default 0 0.5 1); lodo: the first one (default the branch's own)")
     g.add_argument("--lodo-dataset", dest="lodo_dataset", metavar="DATASET",
                    help="lodo: the dataset left out in training (default bandai-1)")
     g.add_argument("--out", metavar="DIR", help="folder of report.json (and bvh/) (default runs/report)")

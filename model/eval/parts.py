@@ -186,8 +186,9 @@ def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alph
     ``dataset`` (all its splits: neither the branch nor B saw any) whose style is one both it and the other
     datasets have is a content; each is stylised on the neutral body, at the shipped default alpha, with a
     reference of every other such style from ``dataset`` (rotating through that style's clips); B's
-    requested-style rate and the content classifier's accuracy on the outputs, and how often the reference's
-    code lands nearest (cosine) the preset of its own style."""
+    requested-style rate and the content classifier's accuracy on the outputs (and on the same pairs at
+    alpha 0, the plain reconstruction), and how often the reference's code lands nearest (cosine) the preset
+    of its own style. ``alpha`` None: the branch's own default."""
     from morphostyle.errors import DataError
     from morphostyle.model.checkpoint import read_checkpoint
 
@@ -217,25 +218,31 @@ def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alph
                 ref = by_style[y][turn[y] % len(by_style[y])]
                 turn[y] += 1
                 items.append((c, y, ref["clip_id"]))
-    hits = content_hits = content_n = 0
-    for k in range(0, len(items), batch):
-        chunk = items[k : k + batch]
-        wins = [cache.load(c["clip_id"])["features"][:EVAL_WINDOW] for c, _, _ in chunk]
-        outs = st.stylize_windows(wins, [codes[r] for _, _, r in chunk], [beta] * len(chunk), [a] * len(chunk))
-        for (c, y, _), o in zip(chunk, outs, strict=True):
-            n = max(4, len(o) - len(o) % 4)
-            x = st.normalize(o[:n])[None]
-            hits += STYLES[int(clf_b(x).argmax(1))] == y
-            if c.get("content") in CONTENTS:
-                content_n += 1
-                content_hits += CONTENTS[int(content_clf(x).argmax(1))] == c["content"]
+    def score(alpha: float) -> tuple[float, float]:
+        hits = content_hits = content_n = 0
+        for k in range(0, len(items), batch):
+            chunk = items[k : k + batch]
+            wins = [cache.load(c["clip_id"])["features"][:EVAL_WINDOW] for c, _, _ in chunk]
+            outs = st.stylize_windows(wins, [codes[r] for _, _, r in chunk], [beta] * len(chunk),
+                                      [alpha] * len(chunk))
+            for (c, y, _), o in zip(chunk, outs, strict=True):
+                n = max(4, len(o) - len(o) % 4)
+                x = st.normalize(o[:n])[None]
+                hits += STYLES[int(clf_b(x).argmax(1))] == y
+                if c.get("content") in CONTENTS:
+                    content_n += 1
+                    content_hits += CONTENTS[int(content_clf(x).argmax(1))] == c["content"]
+        return hits / max(len(items), 1), content_hits / max(content_n, 1)
+
+    (sra, content), (sra0, content0) = score(a), score(0.0)
     names = [n for n in shared if n in st.presets]
     presets = torch.stack([st.presets[n] for n in names])  # (P, S)
     presets = presets / presets.norm(dim=1, keepdim=True)
     near = [names[int((presets @ (codes[c["clip_id"]] / codes[c["clip_id"]].norm())).argmax())] == c["style"]
             for c in held]
     return {"dataset": dataset, "alpha": a, "styles": shared, "clips": len(held), "pairs": len(items),
-            "sra_requested": hits / max(len(items), 1), "content_accuracy": content_hits / max(content_n, 1),
+            "sra_requested": sra, "content_accuracy": content,
+            "plain": {"sra_requested": sra0, "content_accuracy": content0},  # the same pairs at alpha 0
             "nearest_preset_accuracy": float(np.mean(near)) if near else 0.0, "chance": 1 / max(len(shared), 1)}
 
 
@@ -283,7 +290,8 @@ def report_bvh(weights: Path, cache: ClipCache, out_dir: Path, data_root: Path) 
 
 
 def run_parts(parts: list[str], weights: Path, cache: ClipCache, pool: PairPool, data_root: Path, out: Path,
-              split: str = "test", alphas: tuple[float, ...] = (0.0, 0.5, 1.0), lodo_dataset: str = "bandai-1") -> dict:
+              split: str = "test", alphas: tuple[float, ...] = (0.0, 0.5, 1.0), lodo_dataset: str = "bandai-1",
+              lodo_alpha: float | None = None) -> dict:
     """Run ``parts`` in order, printing each and rewriting ``out/report.json`` after each; returns the report."""
     out.mkdir(parents=True, exist_ok=True)
     data = split_data(cache, pool, split) if set(parts) & {"backbone", "aux", "sra"} else None
@@ -300,7 +308,7 @@ def run_parts(parts: list[str], weights: Path, cache: ClipCache, pool: PairPool,
         elif part == "general":
             r = report_general(weights, cache)
         elif part == "lodo":
-            r = report_lodo(weights, cache, lodo_dataset)
+            r = report_lodo(weights, cache, lodo_dataset, lodo_alpha)
         else:
             r = report_bvh(weights, cache, out / "bvh", data_root)
         r["seconds"] = round(time.perf_counter() - t0, 1)

@@ -287,3 +287,4 @@ def test_lodo_part_needs_weights_trained_without_the_dataset(tmp_path, cache):
     assert r["clips"] > 0 and r["pairs"] == r["clips"] * (len(r["styles"]) - 1)
     assert set(r["styles"]) <= set(STYLES) and "happy" not in r["styles"]  # only styles the other datasets have
     assert 0.0 <= r["sra_requested"] <= 1.0 and 0.0 <= r["nearest_preset_accuracy"] <= 1.0
+    assert set(r["plain"]) == {"sra_requested", "content_accuracy"}  # the same pairs at alpha 0, for scale
