@@ -19,6 +19,7 @@ the overlay (``viewer/timeline.py``). The controller's connection is the protoco
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 import queue
@@ -536,7 +537,9 @@ class PacedSource:
     def __init__(self, source: PubSource, config: PlayoutConfig | None = None) -> None:
         self.source = source
         self.playout = Playout(config or PlayoutConfig(rate=60.0))
-        self._answers: dict[int, int] = {}  # output frame -> the source frame it answers (recent ones)
+        self._answers: dict[int, tuple[int, float | None]] = {}  # output frame -> (source frame it answers,
+        # its wire latency from the frames message's timings: what a watch-only viewer shows)
+        self._shown = -1  # the output frame last sampled: a frame's latency is recorded once
         self._lock = threading.Lock()
         self.finished = threading.Event()  # the reader ended (closed, fatal error, stop)
         self._thread = threading.Thread(target=self._read, name="morphostyle-paced", daemon=True)
@@ -545,10 +548,15 @@ class PacedSource:
     def _read(self) -> None:
         try:
             for msg in self.source.messages():
+                now = time.time()
+                t = msg.timings
+                wire = (t["send"] - t["recv"]) + max(now - msg.ts, 0.0) if "send" in t and "recv" in t else None
                 with self._lock:
+                    if self.playout.anchor is None and self.playout.cfg.fps != self.source.fps:
+                        self.playout = Playout(dataclasses.replace(self.playout.cfg, fps=self.source.fps))
                     self.playout.push(msg, time.monotonic())
                     idx, src = np.asarray(msg.frame_index).tolist(), np.asarray(msg.source_frame).tolist()
-                    self._answers.update(zip(idx, src, strict=True))
+                    self._answers.update((f, (sf, wire)) for f, sf in zip(idx, src, strict=True))
                     while len(self._answers) > 4 * self.playout.cfg.max_frames:
                         self._answers.pop(next(iter(self._answers)))
         finally:
@@ -563,8 +571,14 @@ class PacedSource:
             if pose is None:
                 return None
             f = int(np.floor(pose.frame + 1e-9))
-            source_frame = self._answers.get(f)
-        return self.source._frame(pose.positions, f, source_frame, time.time())
+            source_frame, wire = self._answers.get(f, (None, None))
+            new = f != self._shown
+            self._shown = f
+        before = len(self.source.latencies)
+        frame = self.source._frame(pose.positions, f, source_frame, time.time(), wire)
+        if not new and len(self.source.latencies) > before:  # shown again: counted when it first was
+            self.source.latencies.pop()
+        return frame
 
     def done(self, now: float) -> bool:
         """Every frame of an ended stream has been played (or nothing will ever come)."""

@@ -218,6 +218,8 @@ def play_paced(window: Window, source, rate: float = 60.0, max_draws: int | None
     current: ViewFrame | None = None
     last_change = time.monotonic()
     draws = 0
+    if not rate > 0:
+        raise ValueError(f"play_paced needs a positive rate, got {rate}")
     period = 1.0 / rate
     next_tick = time.monotonic()
     while not window.should_close and (max_draws is None or draws < max_draws):
@@ -226,8 +228,8 @@ def play_paced(window: Window, source, rate: float = 60.0, max_draws: int | None
         if now < next_tick:
             time.sleep(min(next_tick - now, period))
             continue
-        next_tick = max(next_tick + period, now - period)
-        played_out = source.done(now)  # checked before the sample, so that the last frame is drawn
+        next_tick = max(next_tick + period, now)  # after a stall: no burst of catch-up draws
+        played_out = not window.paused and source.done(now)  # before the sample, so the last frame is drawn
         if not window.paused or window.step_requested or current is None:
             f = source.sample(now)
             if f is not None:

@@ -179,6 +179,7 @@ def report_general(weights: Path, cache: ClipCache, alpha: float | None = None, 
             "chance": 1 / len(names)}
 
 
+@torch.no_grad()
 def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alpha: float | None = None,
                 batch: int = 64) -> dict:
     """Leave-dataset-out: ``weights`` holds a style branch (style + presets) and a classifier B trained
@@ -204,11 +205,14 @@ def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alph
                                  "content_classifier")
     from morphostyle.motion.data.labels import CONTENTS
 
-    others = {c["style"] for c in cache.split("train") if c["dataset"] != dataset and c.get("style")}
+    others = {c["style"] for c in cache.clips if c["dataset"] != dataset and c.get("style")}
     held = [c for c in cache.clips if c["dataset"] == dataset and c.get("style") in others]
     shared = sorted({c["style"] for c in held})
+    if len(shared) < 2:
+        raise DataError(f"{dataset!r} has {len(shared)} style label(s) the other datasets also have: nothing to "
+                        "transfer between", "leave out a labelled dataset (bandai-1 or bandai-2)")
     by_style = {y: [c for c in held if c["style"] == y] for y in shared}
-    a = st.default_alpha if alpha is None else float(alpha)
+    a = st.check_alpha(alpha)  # None: the branch's own default
     beta = st.body("neutral").beta
     codes = {c["clip_id"]: st.style_code(cache.load(c["clip_id"])["features"][:EVAL_WINDOW]) for c in held}
     items, turn = [], dict.fromkeys(shared, 0)
@@ -237,9 +241,9 @@ def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alph
     (sra, content), (sra0, content0) = score(a), score(0.0)
     names = [n for n in shared if n in st.presets]
     presets = torch.stack([st.presets[n] for n in names])  # (P, S)
-    presets = presets / presets.norm(dim=1, keepdim=True)
-    near = [names[int((presets @ (codes[c["clip_id"]] / codes[c["clip_id"]].norm())).argmax())] == c["style"]
-            for c in held]
+    presets = presets / presets.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    near = [names[int((presets @ (codes[c["clip_id"]] / codes[c["clip_id"]].norm().clamp_min(1e-12))).argmax())]
+            == c["style"] for c in held]
     return {"dataset": dataset, "alpha": a, "styles": shared, "clips": len(held), "pairs": len(items),
             "sra_requested": sra, "content_accuracy": content,
             "plain": {"sra_requested": sra0, "content_accuracy": content0},  # the same pairs at alpha 0

@@ -221,10 +221,12 @@ def train_aux(s: TrainSettings, resume: bool = False, kinds: tuple[str, ...] = K
     with dist.main_first():  # rank 0 fills the embedding cache, the others read it
         cap_emb = torch.from_numpy(caption_embeddings(captions, CAPTIONS_CACHE)).to(device)
     if s.kinds:
-        unknown = sorted(set(s.kinds.split(",")) - set(KINDS))
-        if unknown:
-            raise ConfigError(f"--kinds: unknown model(s) {', '.join(unknown)}", f"choose from {', '.join(KINDS)}")
-        kinds = tuple(k for k in kinds if k in s.kinds.split(","))
+        asked = {k.strip() for k in s.kinds.split(",") if k.strip()}
+        unknown = sorted(asked - set(KINDS))
+        if unknown or not asked:
+            raise ConfigError(f"--kinds: unknown model(s) {', '.join(unknown) or '(none named)'}",
+                              f"choose from {', '.join(KINDS)}")
+        kinds = tuple(k for k in kinds if k in asked)
     out = {}
     for kind in kinds:
         if resume and (s.run_dir / f"{kind}.safetensors").is_file():

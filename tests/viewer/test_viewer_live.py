@@ -156,10 +156,12 @@ def test_paced_source_plays_the_stream_on_a_steady_clock(worker):
     outs = np.stack([f.actors[-1].positions for f in shown])  # (S, 22, 3)
     steps = np.linalg.norm(np.diff(outs[:, 0], axis=0), axis=-1)  # root movement per sample
     moving = steps[steps > 1e-6]
-    assert len(moving) > 0.5 * len(steps)  # interpolated: the pose moves between frame boundaries too
+    # interpolated: the pose moves between frame boundaries too (a busy machine may hold it now and then)
+    assert len(moving) > 0.2 * len(steps) and len(moving) > len(set(idx))
     assert all(len(f.actors) == 2 for f in shown[5:])  # the input it answers, beside it
     st = paced.stats()
     assert st["samples"] >= len(shown) and 0.0 <= st["delay_s"] <= 1.5 and st["delay_max_s"] <= 1.5
+    assert 0 < len(source.latencies) <= len(set(idx))  # one latency per frame shown, not per 60 Hz sample
 
 
 @needs_xvfb
