@@ -194,7 +194,7 @@ def rigid_positions(positions: np.ndarray, rest: Skeleton, lengths: np.ndarray, 
     for j in reversed(range(rest.num_joints)):
         p = rest.parents[j]
         if p >= 0:
-            subtree[p] = [p] + [d for d in subtree[p][1:]] + subtree[j]
+            subtree[p] = subtree[p] + subtree[j]
     for j in range(rest.num_joints):
         ch = [c for c in kids[j] if nonzero[c]]
         if len(ch) < 2:

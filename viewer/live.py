@@ -455,9 +455,15 @@ class PubSource:
                               fps=self.display_fps, latency_ms=None if latency is None else latency * 1000.0,
                               title=self.title, message=message, **extra)
 
+    @staticmethod
+    def wire_latency(msg: m.Frames, now: float) -> float | None:
+        """A frames message's latency from its timings (worker receive -> send, then the wire to ``now``)."""
+        t = msg.timings
+        return (t["send"] - t["recv"]) + max(now - msg.ts, 0.0) if "send" in t and "recv" in t else None
+
     def _view(self, msg: m.Frames, k: int, now: float) -> ViewFrame:
         t = msg.timings
-        sent = (t["send"] - t["recv"]) + max(now - msg.ts, 0.0) if "send" in t and "recv" in t else None
+        sent = self.wire_latency(msg, now)
         model_ms = (t["end"] - t["start"]) * 1000.0 if "end" in t and "start" in t else None
         return self._frame(msg.positions[k], int(msg.frame_index[k]), int(msg.source_frame[k]), now, sent, model_ms)
 
@@ -548,9 +554,7 @@ class PacedSource:
     def _read(self) -> None:
         try:
             for msg in self.source.messages():
-                now = time.time()
-                t = msg.timings
-                wire = (t["send"] - t["recv"]) + max(now - msg.ts, 0.0) if "send" in t and "recv" in t else None
+                wire = self.source.wire_latency(msg, time.time())
                 with self._lock:
                     if self.playout.anchor is None and self.playout.cfg.fps != self.source.fps:
                         self.playout = Playout(dataclasses.replace(self.playout.cfg, fps=self.source.fps))

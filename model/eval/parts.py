@@ -139,6 +139,13 @@ def report_sra(weights: Path, data: WindowData, alphas: tuple[float, ...] = (0.0
     return out
 
 
+def nearest_preset(st: Stylizer, names: list[str], code: torch.Tensor) -> str:
+    """The preset among ``names`` whose code is nearest (cosine) to a style code (S,)."""
+    presets = torch.stack([st.presets[n] for n in names])  # (P, S)
+    cos = (presets / presets.norm(dim=1, keepdim=True).clamp_min(1e-12)) @ (code / code.norm().clamp_min(1e-12))
+    return names[int(cos.argmax())]
+
+
 def report_general(weights: Path, cache: ClipCache, alpha: float | None = None, batch: int = 64) -> dict:
     """Beyond the training performers: (1) every CMU clip (other performers, another rig) stylised with every
     preset on the neutral body at the shipped default alpha, classifier B's requested-style rate; (2) the style
@@ -161,14 +168,12 @@ def report_general(weights: Path, cache: ClipCache, alpha: float | None = None, 
             hits += ok
             per_style[y][0] += ok
             per_style[y][1] += 1
-    presets = torch.stack([st.presets[n] for n in names])  # (P, S)
-    presets = presets / presets.norm(dim=1, keepdim=True)
     nearest: dict[str, list[int]] = {}
     for c in cache.split("test"):
         if not c.get("style") or c["style"] not in names:
             continue
         code = st.style_code(cache.load(c["clip_id"])["features"][:EVAL_WINDOW])  # (S,)
-        pick = names[int((presets @ (code / code.norm())).argmax())]
+        pick = nearest_preset(st, names, code)
         nearest.setdefault(c["dataset"], [0, 0])
         nearest[c["dataset"]][0] += pick == c["style"]
         nearest[c["dataset"]][1] += 1
@@ -240,10 +245,7 @@ def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alph
 
     (sra, content), (sra0, content0) = score(a), score(0.0)
     names = [n for n in shared if n in st.presets]
-    presets = torch.stack([st.presets[n] for n in names])  # (P, S)
-    presets = presets / presets.norm(dim=1, keepdim=True).clamp_min(1e-12)
-    near = [names[int((presets @ (codes[c["clip_id"]] / codes[c["clip_id"]].norm().clamp_min(1e-12))).argmax())]
-            == c["style"] for c in held]
+    near = [nearest_preset(st, names, codes[c["clip_id"]]) == c["style"] for c in held]
     return {"dataset": dataset, "alpha": a, "styles": shared, "clips": len(held), "pairs": len(items),
             "sra_requested": sra, "content_accuracy": content,
             "plain": {"sra_requested": sra0, "content_accuracy": content0},  # the same pairs at alpha 0

@@ -13,7 +13,6 @@ Shapes: c (B, T', W), beta (B, beta_dim), output (B, T, 263).
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable
 
 from torch import Tensor, nn
@@ -32,8 +31,8 @@ class TunedDecoder(nn.Module):
 
     def copy_from(self, backbone: Backbone) -> TunedDecoder:
         """Start from the backbone's trained phi and D (before training; a checkpoint overrides it)."""
-        self.shape_embed.load_state_dict(copy.deepcopy(backbone.shape_embed.state_dict()))
-        self.decoder.load_state_dict(copy.deepcopy(backbone.decoder.state_dict()))
+        self.shape_embed.load_state_dict(backbone.shape_embed.state_dict())  # copies the tensors
+        self.decoder.load_state_dict(backbone.decoder.state_dict())
         return self
 
     def forward(self, c: Tensor, beta: Tensor, film: Callable[[int, Tensor], Tensor] | None = None) -> Tensor:
