@@ -14,3 +14,13 @@ declare -A CHANGE=(
     [film-tune-p4]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0"  # L_plain x4
 )
 
+
+# Backbone variants (scripts/backbone_experiments.sh): what each adds to the shipped `small` backbone run
+# (2,400 steps, lr 6e-4). The FSQ bottleneck of `small` is 4 dims (8,5,5,5) per 4 frames; the variants
+# widen it (no codebook is learnt, so a wider FSQ costs nothing at run time).
+declare -A BB_CHANGE=(
+    [bb-base]=""                                                         # the shipped backbone recipe
+    [bb-fsq6]="--set backbone.fsq.levels=[8,8,8,5,5,5]"                  # 6 FSQ dims
+    [bb-fsq8]="--set backbone.fsq.levels=[8,8,8,8,5,5,5,5]"              # 8 FSQ dims
+)
+BB_RECIPE="--lr 6e-4 --val-every 400 --save-every 200"

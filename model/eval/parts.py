@@ -45,6 +45,7 @@ import torch
 from morphostyle.canonical import FPS
 from morphostyle.model.checkpoint import load_module
 from morphostyle.model.infer.stylizer import Stylizer
+from morphostyle.model.nets.backbone import Backbone
 from morphostyle.model.train.common import CAPTIONS_CACHE
 from morphostyle.model.train.data import EVAL_WINDOW, PairPool, WindowData, caption_embeddings, load_clips
 from morphostyle.motion.data.dataset import ClipCache
@@ -59,11 +60,37 @@ def split_data(cache: ClipCache, pool: PairPool, split: str = "test") -> WindowD
     return WindowData(load_clips(cache, pool, cache.split(split)), *cache.stats())
 
 
+@torch.no_grad()
+def plain_style_rates(model: Backbone, data: WindowData, weights: Path) -> dict:
+    """What classifier B (and the content classifier) see on the plain reconstruction: every labelled
+    clip's first ``EVAL_WINDOW`` rows on its first sampled pool body, edge-padded to a full window as
+    ``Stylizer.stylize_windows`` does, so the rate equals ``report_sra``'s ``rate_own_style`` at alpha 0
+    for the same decoder (the issue's bar: B keeps the clip's own style >= 90 %)."""
+    clf_b, _ = load_module(Stylizer.resolve_checkpoint(weights, "style_classifier_b.safetensors"), "style_classifier_b")
+    content_clf, _ = load_module(Stylizer.resolve_checkpoint(weights, "content_classifier.safetensors"),
+                                 "content_classifier")
+    model.eval()
+    own = content = n = 0
+    for i in np.flatnonzero(data.style >= 0):
+        w = np.asarray(data.clips[i].features[:EVAL_WINDOW], np.float32)  # (W, 263) raw
+        x = np.pad(w, ((0, EVAL_WINDOW - len(w)), (0, 0)), mode="edge")  # (T, 263)
+        beta = torch.as_tensor(np.asarray(data.clips[i].betas[1], np.float32))[None]  # (1, 6)
+        x_hat = model(model.normalize(torch.from_numpy(x))[None], beta)[0].float()  # (1, T, 263) normalised
+        raw = model.denormalize(x_hat)[0, : len(w)]  # (W, 263)
+        m = max(4, len(w) - len(w) % 4)
+        z = model.normalize(raw[:m])[None]  # (1, m, 263)
+        own += int(clf_b(z).argmax(1)) == data.style[i]
+        content += int(content_clf(z).argmax(1)) == data.content[i]
+        n += 1
+    return {"own_style_b": own / max(n, 1), "content_accuracy": content / max(n, 1), "clips": n}
+
+
 def report_backbone(weights: Path, data: WindowData) -> dict:
     from morphostyle.model.train.backbone import evaluate_backbone
 
     model, _ = load_module(weights / "backbone.safetensors", "backbone")
     out = evaluate_backbone(model, data, torch.device("cpu"), all_bodies=True)
+    out["plain"] = plain_style_rates(model, data, weights)
     style_path = weights / "style.safetensors"
     if style_path.is_file():  # a style branch with its own decoder: the plain reconstruction goes through it
         branch, ck = load_module(style_path, "style")
@@ -71,6 +98,7 @@ def report_backbone(weights: Path, data: WindowData) -> dict:
             model.shape_embed.load_state_dict(branch.tuned.shape_embed.state_dict())
             model.decoder.load_state_dict(branch.tuned.decoder.state_dict())
             out["tuned_decoder"] = evaluate_backbone(model, data, torch.device("cpu"), all_bodies=True)
+            out["tuned_decoder"]["plain"] = plain_style_rates(model, data, weights)
     return out
 
 
