@@ -61,28 +61,35 @@ def split_data(cache: ClipCache, pool: PairPool, split: str = "test") -> WindowD
 
 
 @torch.no_grad()
-def plain_style_rates(model: Backbone, data: WindowData, weights: Path) -> dict:
-    """What classifier B (and the content classifier) see on the plain reconstruction: every labelled
-    clip's first ``EVAL_WINDOW`` rows on its first sampled pool body, edge-padded to a full window as
-    ``Stylizer.stylize_windows`` does, so the rate equals ``report_sra``'s ``rate_own_style`` at alpha 0
-    for the same decoder (the issue's bar: B keeps the clip's own style >= 90 %)."""
+def plain_predictions(model: Backbone, data: WindowData, weights: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Classifier B's and the content classifier's labels for the plain reconstruction of every labelled
+    clip's first ``EVAL_WINDOW`` rows on its first sampled pool body, edge-padded to a full window and
+    cropped to a multiple of 4 as ``report_sra`` does at alpha 0 -> (clip indices, B labels, content
+    labels), each (n,)."""
     clf_b, _ = load_module(Stylizer.resolve_checkpoint(weights, "style_classifier_b.safetensors"), "style_classifier_b")
     content_clf, _ = load_module(Stylizer.resolve_checkpoint(weights, "content_classifier.safetensors"),
                                  "content_classifier")
     model.eval()
-    own = content = n = 0
-    for i in np.flatnonzero(data.style >= 0):
+    idx = np.flatnonzero(data.style >= 0)
+    pred_b, pred_c = np.zeros(len(idx), np.int64), np.zeros(len(idx), np.int64)
+    for k, i in enumerate(idx):
         w = np.asarray(data.clips[i].features[:EVAL_WINDOW], np.float32)  # (W, 263) raw
         x = np.pad(w, ((0, EVAL_WINDOW - len(w)), (0, 0)), mode="edge")  # (T, 263)
         beta = torch.as_tensor(np.asarray(data.clips[i].betas[1], np.float32))[None]  # (1, 6)
         x_hat = model(model.normalize(torch.from_numpy(x))[None], beta)[0].float()  # (1, T, 263) normalised
         raw = model.denormalize(x_hat)[0, : len(w)]  # (W, 263)
-        m = max(4, len(w) - len(w) % 4)
-        z = model.normalize(raw[:m])[None]  # (1, m, 263)
-        own += int(clf_b(z).argmax(1)) == data.style[i]
-        content += int(content_clf(z).argmax(1)) == data.content[i]
-        n += 1
-    return {"own_style_b": own / max(n, 1), "content_accuracy": content / max(n, 1), "clips": n}
+        z = model.normalize(raw[: max(4, len(w) - len(w) % 4)])[None]  # (1, m, 263)
+        pred_b[k], pred_c[k] = int(clf_b(z).argmax(1)), int(content_clf(z).argmax(1))
+    return idx, pred_b, pred_c
+
+
+def plain_style_rates(model: Backbone, data: WindowData, weights: Path) -> dict:
+    """How often B names the clip's own style (the issue's bar: >= 90 %) and the content classifier its
+    content on the plain reconstruction (``plain_predictions``)."""
+    idx, pred_b, pred_c = plain_predictions(model, data, weights)
+    n = max(len(idx), 1)
+    return {"own_style_b": float((pred_b == data.style[idx]).sum() / n),
+            "content_accuracy": float((pred_c == data.content[idx]).sum() / n), "clips": int(len(idx))}
 
 
 def report_backbone(weights: Path, data: WindowData) -> dict:

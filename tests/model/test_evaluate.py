@@ -236,6 +236,28 @@ def test_report_sra_counts_one_hit_per_clip_at_alpha_zero(cache, built):
     assert round(zero["sra_requested"] * zero["pairs"]) <= 4
     assert 0.0 < zero["bone_mae_decoder_cm"] < 5.0 and 0.0 < one["bone_mae_decoder_cm"] < 5.0
     assert 0.0 <= one["content_accuracy"] <= 1.0
+    # The backbone part's own-style measure of the plain reconstruction (the issue's >= 90 % bar) needs no
+    # style branch; through the shipped branch's own decoder it must label every clip as the Stylizer's
+    # alpha-0 output is labelled.
+    from morphostyle.model.checkpoint import load_module
+    from morphostyle.model.eval.parts import plain_predictions, report_backbone
+    from morphostyle.model.infer.stylizer import Stylizer
+
+    weights = REPO / "model" / "weights"
+    st = Stylizer.load(weights)
+    model, _ = load_module(weights / "backbone.safetensors", "backbone")
+    model.decoder.load_state_dict(st.model.style.tuned.decoder.state_dict())
+    model.shape_embed.load_state_dict(st.model.style.tuned.shape_embed.state_dict())
+    idx, pred_b, _ = plain_predictions(model, data, weights)
+    clf_b, _ = load_module(weights / "style_classifier_b.safetensors", "style_classifier_b")
+    outs = st.stylize_windows([data.clips[i].features[:196] for i in idx], [st.presets[STYLES[0]]] * len(idx),
+                              [data.clips[i].betas[1] for i in idx], [0.0] * len(idx))
+    with torch.no_grad():
+        logits = [clf_b(st.normalize(o[: len(o) - len(o) % 4])[None])[0] for o in outs]
+    assert pred_b.tolist() == [int(v.argmax()) for v in logits]
+    b = report_backbone(weights, data)
+    assert b["tuned_decoder"]["plain"]["own_style_b"] == zero["rate_own_style"]
+    assert 0.0 <= b["plain"]["own_style_b"] <= 1.0 and b["plain"]["clips"] == 4
 
 
 def test_parts_mode_of_the_eval_command(capsys, tmp_path, cache, built, shared_data):
