@@ -19,7 +19,7 @@ from __future__ import annotations
 import itertools
 import time
 from collections import deque
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Callable, Generator, Iterator
 from enum import Enum
 from typing import Any
 
@@ -72,6 +72,11 @@ class Sorted(Enum):
     KEPT = "kept"  # anything else: kept for recv
 
 
+STALE_CODES = frozenset({"unknown_stream", "out_of_order", "hello_required", "hello_repeated"})
+RESUME_EVENTS = zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_SUCCEEDED
+Step = tuple[m.Message, "type[m.Message] | None"]  # a resume step: a message and the reply it waits for (None: none)
+
+
 class ClientCore:
     """What the blocking and asyncio clients share: building messages, matching replies, sorting a
     stream's messages, and the messages kept for ``recv``. No socket is touched here."""
@@ -91,10 +96,15 @@ class ClientCore:
         # errors answering messages sent before a resume (a lower seq) are dropped: per stream (a broker's
         # stream_lost resumes only some streams), and under None for the connection (a worker restart)
         self.stale_below: dict[str | None, int] = {}
-        self.last_sent = clock()
         self.resume_lost = False  # re-open streams a broker reports lost (``stream_lost``) by itself
         self.lost: dict[str, m.Error] = {}  # such streams waiting to be re-opened, with their stream_lost
         self.lost_retry_at = 0.0  # monotonic time before which no re-open is tried (no worker was free)
+        self.mon: EventDrain | None = None  # the connection's transport events (None: no resume)
+        self.down = False  # the connection dropped; windows are kept, not sent, until the resume
+        self.resuming = False
+        self.resumes = 0  # how many times the streams were resumed
+        self.resume_calls = 0  # resumes started (requests check it: a nested one may keep their reply)
+        self.last_sent = time.monotonic()
 
     def note(self, msg: m.Message) -> m.Message | None:
         """A received message as the user sees it: None for the worker's unsolicited heartbeats, for
@@ -111,6 +121,137 @@ class ClientCore:
             self.lost[msg.stream] = msg
             return None
         return self.book.remap(msg)
+
+    # ------------------------------------------------------------------------------ connection and resume
+
+    def setup_socket(self, sock: zmq.Socket, *, linger_ms: int, resume: bool, keys: ClientKeys | None) -> None:
+        """The DEALER's options (both clients): fast reconnects, a send timeout, CURVE keys, and with
+        ``resume`` the transport-event watch that resuming needs."""
+        sock.setsockopt(zmq.LINGER, linger_ms)
+        sock.setsockopt(zmq.RCVHWM, 100000)
+        sock.setsockopt(zmq.SNDTIMEO, max(int(self.timeout * 1000), 1))
+        sock.setsockopt(zmq.RECONNECT_IVL, 50)
+        sock.setsockopt(zmq.RECONNECT_IVL_MAX, 500)
+        if keys is not None:
+            keys.apply(sock)
+        self.mon = EventDrain(sock, RESUME_EVENTS, name="client-monitor") if resume else None
+        self.resume_lost = resume
+
+    def outgoing(self, msg: m.Message) -> tuple[m.Message, bool, bool]:
+        """``msg`` as it goes on the wire, stamped (seq, ts) -> (message, kept, hold): ``kept`` when it is a
+        window or close of a resumable stream (a resume sends it again if need be), ``hold`` when it must
+        not be sent now (the connection is down, or a broker lost its stream: the resume sends it)."""
+        wire = self.book.sent(msg) if not self.resuming else msg
+        stamped = self.seq.stamp(wire)
+        kept = wire.stream in self.book.streams and isinstance(wire, (m.Window, m.Close))
+        return stamped, kept, kept and (self.down or wire.stream in self.lost)
+
+    def unreachable(self, msg: m.Message, kept: bool) -> m.Message:
+        """The socket took no ``msg`` within the timeout: a kept message waits for the resume, anything
+        else raises ``TimeoutError``."""
+        if kept:
+            self.down = True
+            return msg
+        raise TimeoutError(f"the worker took no {msg.TYPE} within {self.timeout} s (not reachable)")
+
+    def opened(self, stream: str, kw: dict[str, Any]) -> None:
+        if self.mon is not None:
+            self.book.opened(stream, kw)
+
+    def resume_due(self) -> tuple[bool, list[str] | None]:
+        """Read the connection's transport events -> (resume now, which streams): every stream (None)
+        after a new handshake that follows a disconnect, else the streams a broker lost once a retry is
+        due."""
+        if self.mon is None or self.resuming:
+            return False, None
+        up = False
+        for event in self.mon.take():
+            if event == zmq.EVENT_DISCONNECTED:
+                self.down, up = True, False
+            elif event == zmq.EVENT_HANDSHAKE_SUCCEEDED and self.down:
+                up = True
+        if up:
+            return True, None
+        if self.lost and not self.down and time.monotonic() >= self.lost_retry_at:
+            return True, list(self.lost)
+        return False, None
+
+    def resume_steps(self, streams: list[str] | None) -> Generator[Step, Any, None]:
+        """Bring open streams back (``ResumeBook.plan``): every stream after saying hello to a restarted
+        worker, or (``streams``) the ones a broker reported lost, on the same connection. The steps are
+        written once for both clients: each yields ``(message, reply type)`` (None: send only) and gets
+        back the reply, or the exception, from the client that runs it (``Client.run_steps``)."""
+        self.resuming, self.down = True, False
+        self.resume_calls += 1
+        try:
+            for key in ([None] if streams is None else streams):
+                self.stale_below[key] = self.seq.next_seq
+            if streams is None:
+                self.lost.clear()
+                self.welcome = yield self.hello_msg(), m.Welcome
+                for sid in list(self.book.streams):
+                    yield from self._reopen_steps(sid)
+            else:
+                for sid in streams:
+                    yield from self._reopen_lost_steps(sid)
+            self.resumes += 1
+        finally:
+            self.resuming = False
+
+    def _reopen_steps(self, sid: str) -> Generator[Step, Any, None]:
+        """Open ``sid`` again with its first parameters and send its unanswered windows (and close)."""
+        open_kw, windows, close = self.book.plan(sid)
+        next_frame = self.next_frame.get(sid, 0)  # the user's numbering goes on
+        try:
+            yield self.open_msg(sid, **open_kw), m.StreamOpened
+        finally:
+            self.next_frame[sid] = next_frame
+        for w in windows:
+            yield w, None
+        if close is not None:
+            yield close, None
+
+    def _reopen_lost_steps(self, sid: str) -> Generator[Step, Any, None]:
+        """``_reopen_steps`` for a stream a broker reported lost. No worker free (``overloaded``): tried
+        again after ``retry_after_ms``. Refused otherwise or unanswered: the stream ends for the user with
+        the broker's ``stream_lost`` (it is dropped from the book)."""
+        err = self.lost.pop(sid)  # out of ``lost`` while re-opening: send() keeps a lost stream's windows
+        if sid not in self.book.streams:  # closed meanwhile: nothing to bring back
+            return
+        try:
+            yield from self._reopen_steps(sid)
+        except ClientError as exc:
+            if exc.error.code == ErrorCode.OVERLOADED:
+                self.lost[sid] = err
+                self.lost_retry_at = time.monotonic() + (exc.error.retry_after_ms or 1000) / 1000.0
+                return
+            self._give_up(sid, err)
+        except TimeoutError:
+            self._give_up(sid, err)
+
+    def _give_up(self, sid: str, err: m.Error) -> None:
+        self.book.streams.pop(sid, None)
+        self.inbox.append(err)
+
+    def heartbeat_due(self) -> bool:
+        """Nothing was sent for half the worker's heartbeat interval (and the connection is up)."""
+        return (self.welcome is not None and not self.down and not self.resuming
+                and time.monotonic() - self.last_sent > self.welcome.heartbeat_s / 2)
+
+    def kept_reply(self, sent: m.Message) -> m.Message | None:
+        """The message answering ``sent`` that a nested request (a resume) set aside in the inbox, if any."""
+        for i, msg in enumerate(self.inbox):
+            if msg.reply_to is not None and msg.reply_to == sent.msg_id:
+                del self.inbox[i]
+                return msg
+        return None
+
+    def wait_slice(self, left: float | None) -> float | None:
+        """How long one socket poll may wait: slices while transport events are watched."""
+        wait = 0.1 if self.mon is not None else left
+        if left is not None and wait is not None:
+            wait = min(wait, left)
+        return wait
 
     # ------------------------------------------------------------------------------ building
 
@@ -216,8 +357,6 @@ class ClientCore:
         self.inbox.extendleft(reversed(kept))
 
 
-STALE_CODES = frozenset({"unknown_stream", "out_of_order", "hello_required", "hello_repeated"})
-RESUME_EVENTS = zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_SUCCEEDED
 
 
 class Client(ClientCore):
@@ -233,19 +372,7 @@ class Client(ClientCore):
         self.linger_ms = linger_ms
         self.ctx = context or zmq.Context.instance()
         self.sock = self.ctx.socket(zmq.DEALER)
-        self.sock.setsockopt(zmq.LINGER, linger_ms)
-        self.sock.setsockopt(zmq.RCVHWM, 100000)
-        self.sock.setsockopt(zmq.SNDTIMEO, max(int(timeout * 1000), 1))
-        self.sock.setsockopt(zmq.RECONNECT_IVL, 50)
-        self.sock.setsockopt(zmq.RECONNECT_IVL_MAX, 500)
-        if keys is not None:
-            keys.apply(self.sock)
-        self.mon = EventDrain(self.sock, RESUME_EVENTS, name="client-monitor") if resume else None
-        self.resume_lost = resume
-        self.down = False  # the connection dropped; windows are kept, not sent, until the resume
-        self.resuming = False
-        self.resumes = 0  # how many times the streams were resumed
-        self.resume_calls = 0  # resumes started (requests check it: a nested one may keep their reply)
+        self.setup_socket(self.sock, linger_ms=linger_ms, resume=resume, keys=keys)
         self.sock.connect(endpoint)
         if hello:
             self.hello()
@@ -256,113 +383,52 @@ class Client(ClientCore):
         """Stamp (seq, ts) and send any message; returns the stamped message. While the connection is
         down a window or close of a resumable stream is only kept (it is sent by the resume)."""
         self._watch()
-        wire = self.book.sent(msg) if not self.resuming else msg
-        msg = self.seq.stamp(wire)
-        kept = wire.stream in self.book.streams and isinstance(wire, (m.Window, m.Close))
-        if kept and (self.down or wire.stream in self.lost):  # the resume sends it
+        msg, kept, hold = self.outgoing(msg)
+        if hold:
             return msg
         try:
             self.sock.send_multipart(encode(msg), copy=False)
         except zmq.Again:
-            if kept:  # no connection: the resume sends it
-                self.down = True
-                return msg
-            raise TimeoutError(f"the worker took no {msg.TYPE} within {self.timeout} s (not reachable)") from None
+            return self.unreachable(msg, kept)
         self.last_sent = time.monotonic()
         return msg
 
     def _watch(self) -> None:
         """Handle the connection's transport events: down after a disconnect, resume after a new handshake."""
-        if self.mon is None or self.resuming:
-            return
-        up = False
-        for event in self.mon.take():
-            if event == zmq.EVENT_DISCONNECTED:
-                self.down, up = True, False
-            elif event == zmq.EVENT_HANDSHAKE_SUCCEEDED and self.down:
-                up = True
-        if up:
-            self._resume()
-        elif self.lost and not self.down and time.monotonic() >= self.lost_retry_at:
-            self._resume(list(self.lost))
+        due, streams = self.resume_due()
+        if due:
+            self.run_steps(self.resume_steps(streams))
 
-    def _resume(self, streams: list[str] | None = None) -> None:
-        """Bring open streams back (``ResumeBook.plan``): every stream after saying hello to a restarted
-        worker, or (``streams``) the ones a broker reported lost, on the same connection."""
-        self.resuming, self.down = True, False
-        self.resume_calls += 1
-        try:
-            for key in ([None] if streams is None else streams):
-                self.stale_below[key] = self.seq.next_seq
-            if streams is None:
-                self.lost.clear()
-                self.hello()
-                for sid in list(self.book.streams):
-                    self._reopen(sid)
-            else:
-                for sid in streams:
-                    self._reopen_lost(sid)
-            self.resumes += 1
-        finally:
-            self.resuming = False
-
-    def _reopen(self, sid: str) -> None:
-        """Open ``sid`` again with its first parameters and send its unanswered windows (and close)."""
-        open_kw, windows, close = self.book.plan(sid)
-        next_frame = self.next_frame.get(sid, 0)  # the user's numbering goes on
-        try:
-            self.request(self.open_msg(sid, **open_kw), m.StreamOpened)
-        finally:
-            self.next_frame[sid] = next_frame
-        for w in windows:
-            self.send(w)
-        if close is not None:
-            self.send(close)
-
-    def _reopen_lost(self, sid: str) -> None:
-        """``_reopen`` a stream a broker reported lost. No worker free (``overloaded``): tried again after
-        ``retry_after_ms``. Refused otherwise or unanswered: the stream ends for the user with the broker's
-        ``stream_lost`` (it is dropped from the book)."""
-        err = self.lost.pop(sid)  # out of ``lost`` while re-opening: send() keeps a lost stream's windows
-        if sid not in self.book.streams:  # closed meanwhile: nothing to bring back
-            return
-        try:
-            self._reopen(sid)
-        except ClientError as exc:
-            if exc.error.code == ErrorCode.OVERLOADED:
-                self.lost[sid] = err
-                self.lost_retry_at = time.monotonic() + (exc.error.retry_after_ms or 1000) / 1000.0
+    def run_steps(self, steps: Generator[Step, Any, None]) -> None:
+        """Run ``ClientCore`` steps: send each message (waiting for its reply when it has one) and hand the
+        reply, or the exception, back to them."""
+        result: Any = None
+        error: BaseException | None = None
+        while True:
+            try:
+                msg, reply = steps.throw(error) if error is not None else steps.send(result)
+            except StopIteration:
                 return
-            self._give_up(sid, err)
-        except TimeoutError:
-            self._give_up(sid, err)
-
-    def _give_up(self, sid: str, err: m.Error) -> None:
-        self.book.streams.pop(sid, None)
-        self.inbox.append(err)
+            result, error = None, None
+            try:
+                result = self.send(msg) if reply is None else self.request(msg, reply)
+            except BaseException as exc:  # the steps decide (a refused re-open); unhandled, it propagates
+                error = exc
 
     def _recv_wire(self, timeout: float | None) -> m.Message | None:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             self._watch()
             left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
-            wait = 0.1 if self.mon is not None else left  # slices, to see transport events
-            if left is not None and wait is not None:
-                wait = min(wait, left)
-            if self.sock.poll(self.poll_ms(wait)):
+            if self.sock.poll(self.poll_ms(self.wait_slice(left))):
                 msg = self.note(self.decode_reply(self.sock.recv_multipart(copy=False)))
                 if msg is not None:
                     return msg
                 continue
-            self._heartbeat_due()
+            if self.heartbeat_due():
+                self.send(m.Heartbeat())
             if left is not None and left <= 0:
                 return None
-
-    def _heartbeat_due(self) -> None:
-        """Send a heartbeat when nothing was sent for half the worker's heartbeat interval."""
-        if self.welcome is not None and not self.down and not self.resuming and \
-                time.monotonic() - self.last_sent > self.welcome.heartbeat_s / 2:
-            self.send(m.Heartbeat())
 
     def recv(self, timeout: float | None = None) -> m.Message | None:
         """The next message from the worker (kept ones first); None after ``timeout`` seconds."""
@@ -389,7 +455,7 @@ class Client(ClientCore):
             got = self._recv_wire(left) if left > 0 else None
             if self.resume_calls != resumes:  # a resume ran inside _recv_wire: its requests kept what was not theirs
                 resumes = self.resume_calls
-                kept = self._kept_reply(sent)
+                kept = self.kept_reply(sent)
                 if kept is not None:
                     if got is not None:
                         self.inbox.append(got)
@@ -398,14 +464,6 @@ class Client(ClientCore):
                 raise self.no_reply(sent, reply)
             if (answer := self.match(sent, reply, got)) is not None:
                 return answer
-
-    def _kept_reply(self, sent: m.Message) -> m.Message | None:
-        """The message answering ``sent`` that a nested request (a resume) set aside in the inbox, if any."""
-        for i, msg in enumerate(self.inbox):
-            if msg.reply_to is not None and msg.reply_to == sent.msg_id:
-                del self.inbox[i]
-                return msg
-        return None
 
     # ------------------------------------------------------------------------------ API
 
@@ -416,8 +474,7 @@ class Client(ClientCore):
     def open_stream(self, stream: str, **kw: Any) -> m.StreamOpened:
         """Open ``stream``; keywords as ``OpenStream`` (``target`` / ``style`` may be preset names)."""
         opened = self.request(self.open_msg(stream, **kw), m.StreamOpened)
-        if self.mon is not None:
-            self.book.opened(stream, kw)
+        self.opened(stream, kw)
         return opened
 
     def send_window(self, stream: str, *, first_frame: int | None = None, positions: np.ndarray | None = None,
@@ -476,17 +533,19 @@ class Client(ClientCore):
 
 
 class AsyncClient(ClientCore):
-    """asyncio client over ``zmq.asyncio``; ``await AsyncClient.connect(endpoint)`` (see the module docstring)."""
+    """asyncio client over ``zmq.asyncio``; ``await AsyncClient.connect(endpoint)`` (see the module
+    docstring). Resumes its streams after a worker restart as ``Client`` does (the same ``ClientCore``
+    steps), and takes CURVE ``keys`` as it does. One task at a time drives a client."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, context: zmq.asyncio.Context | None = None,
                  clock: Callable[[], float] = time.time, name: str = "morphostyle-async-client 0.1",
-                 timeout: float = 30.0, linger_ms: int = 1000, id_prefix: str = "c") -> None:
+                 timeout: float = 30.0, linger_ms: int = 1000, id_prefix: str = "c", resume: bool = True,
+                 keys: ClientKeys | None = None) -> None:
         super().__init__(clock, name, timeout, id_prefix)
         self.linger_ms = linger_ms
         self.ctx = context or zmq.asyncio.Context.instance()
         self.sock = self.ctx.socket(zmq.DEALER)
-        self.sock.setsockopt(zmq.LINGER, linger_ms)
-        self.sock.setsockopt(zmq.RCVHWM, 100000)
+        self.setup_socket(self.sock, linger_ms=linger_ms, resume=resume, keys=keys)
         self.sock.connect(endpoint)
 
     @classmethod
@@ -503,15 +562,53 @@ class AsyncClient(ClientCore):
     # ------------------------------------------------------------------------------ wire
 
     async def send(self, msg: m.Message) -> m.Message:
-        """Stamp (seq, ts) and send any message; returns the stamped message."""
-        msg = self.seq.stamp(msg)
-        await self.sock.send_multipart(encode(msg), copy=False)
+        """Stamp (seq, ts) and send any message; returns the stamped message (kept while the connection
+        is down, as ``Client.send``)."""
+        await self._watch()
+        msg, kept, hold = self.outgoing(msg)
+        if hold:
+            return msg
+        try:
+            await self.sock.send_multipart(encode(msg), copy=False)
+        except zmq.Again:
+            return self.unreachable(msg, kept)
+        self.last_sent = time.monotonic()
         return msg
 
+    async def _watch(self) -> None:
+        due, streams = self.resume_due()
+        if due:
+            await self.run_steps(self.resume_steps(streams))
+
+    async def run_steps(self, steps: Generator[Step, Any, None]) -> None:
+        """``Client.run_steps``, awaiting each send and request."""
+        result: Any = None
+        error: BaseException | None = None
+        while True:
+            try:
+                msg, reply = steps.throw(error) if error is not None else steps.send(result)
+            except StopIteration:
+                return
+            result, error = None, None
+            try:
+                result = await (self.send(msg) if reply is None else self.request(msg, reply))
+            except BaseException as exc:  # the steps decide (a refused re-open); unhandled, it propagates
+                error = exc
+
     async def _recv_wire(self, timeout: float | None) -> m.Message | None:
-        if not await self.sock.poll(self.poll_ms(timeout)):
-            return None
-        return self.note_refused(self.decode_reply(await self.sock.recv_multipart(copy=False)))
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            await self._watch()
+            left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            if await self.sock.poll(self.poll_ms(self.wait_slice(left))):
+                msg = self.note(self.decode_reply(await self.sock.recv_multipart(copy=False)))
+                if msg is not None:
+                    return msg
+                continue
+            if self.heartbeat_due():
+                await self.send(m.Heartbeat())
+            if left is not None and left <= 0:
+                return None
 
     async def recv(self, timeout: float | None = None) -> m.Message | None:
         """The next message from the worker (kept ones first); None after ``timeout`` seconds."""
@@ -531,9 +628,17 @@ class AsyncClient(ClientCore):
         """Send ``msg`` and wait for the ``reply`` (or error) answering its msg_id."""
         sent = await self.send(msg)
         deadline = time.monotonic() + self.timeout
+        resumes = self.resume_calls
         while True:
             left = deadline - time.monotonic()
             got = await self._recv_wire(left) if left > 0 else None
+            if self.resume_calls != resumes:  # a resume ran inside _recv_wire: its requests kept what was not theirs
+                resumes = self.resume_calls
+                kept = self.kept_reply(sent)
+                if kept is not None:
+                    if got is not None:
+                        self.inbox.append(got)
+                    got = kept
             if got is None:
                 raise self.no_reply(sent, reply)
             if (answer := self.match(sent, reply, got)) is not None:
@@ -547,7 +652,9 @@ class AsyncClient(ClientCore):
 
     async def open_stream(self, stream: str, **kw: Any) -> m.StreamOpened:
         """Open ``stream``; keywords as ``OpenStream`` (``target`` / ``style`` may be preset names)."""
-        return await self.request(self.open_msg(stream, **kw), m.StreamOpened)
+        opened = await self.request(self.open_msg(stream, **kw), m.StreamOpened)
+        self.opened(stream, kw)
+        return opened
 
     async def send_window(self, stream: str, *, first_frame: int | None = None, positions: np.ndarray | None = None,
                           rotations: np.ndarray | None = None, root: np.ndarray | None = None,
@@ -592,6 +699,9 @@ class AsyncClient(ClientCore):
             self.restore(kept)
 
     def close(self) -> None:
+        if self.mon is not None:
+            self.mon.close()
+            self.mon = None
         self.sock.close(linger=self.linger_ms)
 
     async def __aenter__(self) -> AsyncClient:

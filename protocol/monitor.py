@@ -14,6 +14,7 @@ monitored socket itself stays with its owner's thread (the drain thread touches 
 
 from __future__ import annotations
 
+import itertools
 import threading
 from collections import deque
 
@@ -22,6 +23,7 @@ from zmq.utils.monitor import recv_monitor_message
 
 POLL_MS = 100  # poll slice of the drain thread
 KEEP_EVENTS = 1024  # events kept for the owner; older ones are dropped (the owner wants the latest)
+_ADDRESSES = itertools.count()  # inproc addresses of the monitors
 
 
 class EventDrain:
@@ -31,7 +33,13 @@ class EventDrain:
         self.sock = sock
         # MONITOR_STOPPED too: libzmq sends it when monitoring ends (disable_monitor or the socket's close),
         # and only then may the thread close its PAIR (an event sent to a PAIR without a peer would block)
-        self._mon: zmq.Socket = sock.get_monitor_socket(events | zmq.EVENT_MONITOR_STOPPED)
+        # the PAIR is a plain (blocking) socket on the same libzmq context, whatever ``sock`` is: an
+        # asyncio socket's own get_monitor_socket would give an asyncio PAIR, which a thread cannot poll
+        addr = f"inproc://morphostyle-monitor-{next(_ADDRESSES)}-{id(self):x}"
+        sock.monitor(addr, events | zmq.EVENT_MONITOR_STOPPED)
+        self._ctx = zmq.Context.shadow(sock.context.underlying)
+        self._mon: zmq.Socket = self._ctx.socket(zmq.PAIR)
+        self._mon.connect(addr)
         self._events: deque[int] = deque(maxlen=keep)
         self._dropped = 0  # OR of the kinds of events the full queue dropped since the last take()
         self._lock = threading.Lock()

@@ -1,10 +1,11 @@
 """Liveness over real processes and sockets: kill -9 of a worker under several streams and a restart
 on the same endpoint (every stream resumes within 2 s, no frame lost or repeated on the client
-side), and a client process killed with kill -9 whose streams the worker frees at once (closed,
-reason disconnect)."""
+side; the blocking and the asyncio client), and a client process killed with kill -9 whose streams
+the worker frees at once (closed, reason disconnect)."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -18,7 +19,7 @@ import torch
 import zmq
 
 from morphostyle.protocol import messages as m
-from morphostyle.protocol.client import Client
+from morphostyle.protocol.client import AsyncClient, Client
 from morphostyle.protocol.codec import decode_pub
 from morphostyle.runtime.cluster_bench import free_port
 from morphostyle.runtime.config import WorkerConfig
@@ -41,17 +42,44 @@ def walk():
     return synthetic_walk(400, fps=20.0).astype(np.float32)  # 20 s at the canonical rate
 
 
-def test_kill9_worker_restart_resumes_every_stream_without_loss_or_repeat(walk):
+class AsyncAsBlocking:
+    """An ``AsyncClient`` behind the blocking client's calls (on one event loop of its own), so that one
+    scenario tests both clients."""
+
+    def __init__(self, endpoint: str, **kw) -> None:
+        self.loop = asyncio.new_event_loop()
+        self.client = self.loop.run_until_complete(AsyncClient.connect(endpoint, **kw))
+
+    def __getattr__(self, name: str):
+        attr = getattr(self.client, name)
+        if asyncio.iscoroutinefunction(attr):
+            return lambda *a, **kw: self.loop.run_until_complete(attr(*a, **kw))
+        return attr
+
+    def frames(self, stream: str, timeout: float | None = None) -> list[m.Frames]:
+        async def every():
+            return [f async for f in self.client.frames(stream, timeout)]
+        return self.loop.run_until_complete(every())
+
+    def close(self) -> None:
+        self.client.close()
+        self.loop.close()
+
+
+@pytest.mark.parametrize("kind", ["blocking", "asyncio"])
+def test_kill9_worker_restart_resumes_every_stream_without_loss_or_repeat(walk, kind):
     bind = f"tcp://127.0.0.1:{free_port()}"
     proc = serve(bind)
     sids = ("a", "b", "c")
     got: dict[str, list[m.Frames]] = {sid: [] for sid in sids}
-    c = Client(bind, timeout=60)
+    c = Client(bind, timeout=60) if kind == "blocking" else AsyncAsBlocking(bind, timeout=60)
 
     def take(wait: float) -> None:
         while (msg := c.recv(wait)) is not None:
             if isinstance(msg, m.Frames):
                 got[msg.stream].append(msg)
+            else:
+                assert not isinstance(msg, m.Error), msg  # no window refused, no stream broken
             wait = 0.0
 
     try:
@@ -83,6 +111,11 @@ def test_kill9_worker_restart_resumes_every_stream_without_loss_or_repeat(walk):
                     resumed[s] = time.monotonic() - restarted
                 counts[s] = n
         assert set(resumed) == set(sids) and max(resumed.values()) < 2.0, resumed
+        # the resume re-sent up to ~24 windows a stream: let the worker catch up before sending more, as a
+        # user within the per-connection budget (64 pending windows; beyond it windows are refused)
+        deadline = time.monotonic() + 30
+        while min(sum(len(f.frame_index) for f in got[s]) for s in sids) < 280 and time.monotonic() < deadline:
+            take(0.2)
         for i in range(300, 400, 10):
             for sid in sids:
                 c.send_window(sid, positions=walk[i : i + 10])
