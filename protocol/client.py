@@ -114,6 +114,8 @@ class ClientCore:
                 and msg.offending_seq < max(self.stale_below.get(None, -1), self.stale_below.get(msg.stream, -1))):
             return None
         self.note_refused(msg)
+        if isinstance(msg, m.Closed):  # the stream is over: its bar goes (a reused id starts clean)
+            self.stale_below.pop(msg.stream, None)
         if isinstance(msg, m.Heartbeat) and msg.reply_to is None:
             return None
         if (self.resume_lost and isinstance(msg, m.Error) and msg.code == ErrorCode.STREAM_LOST
@@ -184,8 +186,10 @@ class ClientCore:
         self.resuming, self.down = True, False
         self.resume_calls += 1
         try:
-            for key in ([None] if streams is None else streams):
-                self.stale_below[key] = self.seq.next_seq
+            if streams is None:  # the connection's bar is above every stream's: those entries go
+                self.stale_below = {None: self.seq.next_seq}
+            else:
+                self.stale_below.update(dict.fromkeys(streams, self.seq.next_seq))
             if streams is None:
                 self.lost.clear()
                 self.welcome = yield self.hello_msg(), m.Welcome

@@ -239,3 +239,12 @@ def test_stale_errors_are_dropped_per_resumed_stream_only():
     assert core.note(err("b")) is not None
     core.stale_below[None] = 10  # a full resume
     assert core.note(err("b")) is None
+    # the entries are pruned: a stream's goes with its closed, and a full resume keeps only its own
+    core.stale_below = {"a": 10, "c": 12}
+    core.note(m.Closed(stream="a", reason="client", frames_in=0, frames_out=0, seq=11, ts=0.0))
+    assert core.stale_below == {"c": 12}
+    steps = core.resume_steps(None)
+    msg, reply = next(steps)
+    assert isinstance(msg, m.Hello) and reply is m.Welcome and set(core.stale_below) == {None}
+    steps.close()
+    assert not core.resuming
