@@ -96,6 +96,15 @@ class MPSMConfig:
 
 
 @dataclass(frozen=True)
+class AugmentConfig:
+    """Style-stage augmentations that keep the style label (ours; the paper uses none). Off by default."""
+
+    mirror_p: float = 0.0  # probability a row's content (with its targets and content label) is mirrored L/R,
+    #                        and, drawn independently, that its reference is
+    ref_speed: float = 0.0  # the reference plays at a speed drawn uniformly in [1 - ref_speed, 1 + ref_speed]
+
+
+@dataclass(frozen=True)
 class LossConfig:
     w_rec_code: float = 0.5  # L_rec = |x_hat - x*|_1 + w_rec_code |c' - E(x*)|_1
     w_supcon: float = 0.15  # supervised contrastive loss on s_g
@@ -177,6 +186,7 @@ class ModelConfig:
     mpsm: MPSMConfig = field(default_factory=MPSMConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     style_optim: OptimConfig = field(default_factory=OptimConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)  # style-stage augmentations (ours)
     # Backbone and auxiliary stages (ours: T2M-GPT-like settings, the paper trains neither).
     backbone_optim: OptimConfig = field(
         default_factory=lambda: OptimConfig(lr=2e-4, warmup_steps=1000, lr_min=1e-5, batch_size=64,
@@ -234,6 +244,10 @@ def validate(cfg: ModelConfig) -> None:
         raise ConfigError("style_clf_a.d_model must be divisible by style_clf_a.heads")
     if not 0.0 <= cfg.style_encoder.dropout_p <= 1.0:
         raise ConfigError(f"style_encoder.dropout_p must be in [0, 1], got {cfg.style_encoder.dropout_p}")
+    if not 0.0 <= cfg.augment.mirror_p <= 1.0:
+        raise ConfigError(f"augment.mirror_p must be in [0, 1], got {cfg.augment.mirror_p}")
+    if not 0.0 <= cfg.augment.ref_speed <= 0.5:
+        raise ConfigError(f"augment.ref_speed must be in [0, 0.5], got {cfg.augment.ref_speed}")
 
 
 # ------------------------------------------------------------------------ dict (de)serialisation

@@ -63,7 +63,7 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from morphostyle.canonical import FEATURE_DIM
+from morphostyle.canonical import FEATURE_DIM, FPS
 from morphostyle.motion.rotations import qbetween, qfix, qinv, qmul, qrot, quat_to_cont6d
 from morphostyle.motion.skeleton import (
     BONE_LENGTHS,
@@ -430,6 +430,24 @@ def normalize(x: Array, mean: Array, std: Array) -> Array:
 def denormalize(x: Array, mean: Array, std: Array) -> Array:
     """Inverse of ``normalize``."""
     return x * std + mean
+
+
+def speed_features(features: np.ndarray, speed: float) -> np.ndarray:
+    """The motion of ``features`` (T-1, 263) played ``speed`` times as fast -> (about (T-1) / speed, 263).
+
+    As ``mirror_features``: the recovered global positions are resampled linearly in time
+    (``motion.resample``) and the features re-extracted from them (``uniform`` and ``place`` off), so
+    velocities, root motion and contacts stay consistent (train-time augmentation).
+    """
+    from morphostyle.motion.resample import resample_positions
+
+    if not np.isfinite(speed) or not 0.25 <= speed <= 4.0:
+        raise ValueError(f"speed must be in [0.25, 4], got {speed}")
+    positions = recover_all_frames(features)  # (T, 22, 3)
+    fast = resample_positions(positions, FPS * speed, FPS)  # (about T / speed, 22, 3)
+    if len(fast) < 2:
+        raise ValueError(f"{len(features)} rows at speed {speed} leave fewer than 2 frames")
+    return extract_features(fast, uniform=False, place=False).astype(features.dtype)
 
 
 def mirror_features(features: np.ndarray) -> np.ndarray:

@@ -11,7 +11,10 @@ bodies the two clips share (same body group), else the neutral one. x_plain is t
 that body (target of rows whose style was dropped to the null token). CMU rows (and Bandai rows
 with no (d, c, y) clip) have no x* and train only the label and shape terms. The content clip, the
 target and the reference are windows of ``--window`` rows (64 by default; evaluation uses 196).
-Mirroring is not used in this stage. The frozen models come from ``--weights`` (default
+Augmentations (``augment`` in the config, off by default): the content clip with its targets is
+mirrored with probability ``mirror_p`` (its content label mirrored, the style kept), the reference
+independently (not when its caption names a side), and the reference plays at a random speed within
+``1 +- ref_speed``. The frozen models come from ``--weights`` (default
 ``model/weights``): backbone, alignment, style classifier A (guidance) and the content classifier.
 After training, ``compute_presets`` writes one style code per style label (the mean fused code of
 that label's train references with their captions) and the feature Mean/Std to presets.safetensors.
@@ -19,6 +22,7 @@ that label's train references with their captions) and the feature Mean/Std to p
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +30,7 @@ import torch
 
 from morphostyle.errors import DataError
 from morphostyle.model.checkpoint import WEIGHTS_DIR, load_module, save_checkpoint
-from morphostyle.model.config import ModelConfig, get_config
+from morphostyle.model.config import AugmentConfig, ModelConfig, get_config
 from morphostyle.model.nets.generator import MorphoStyle
 from morphostyle.model.train.common import (
     CAPTIONS_CACHE,
@@ -40,6 +44,7 @@ from morphostyle.model.train.common import (
 )
 from morphostyle.model.train.data import (
     EVAL_WINDOW,
+    ClipArrays,
     WindowData,
     body_group,
     caption_embeddings,
@@ -53,6 +58,7 @@ from morphostyle.model.train.data import (
 )
 from morphostyle.model.train.style_step import StyleBatch, StyleTrainer
 from morphostyle.motion.data.labels import STYLES
+from morphostyle.motion.features import speed_features
 
 DEFAULT_STEPS = {"small": 1500, "paper": 30_000}
 WEIGHTS = WEIGHTS_DIR
@@ -61,8 +67,11 @@ WEIGHTS = WEIGHTS_DIR
 class StylePairs:
     """Style-stage batches over one split's clips (see the module docstring)."""
 
-    def __init__(self, data: WindowData) -> None:
+    def __init__(self, data: WindowData, augment: AugmentConfig | None = None) -> None:
         self.data = data
+        self.augment = augment or AugmentConfig()  # off unless given (validation batches never augment)
+        # a reference whose caption names a side is never mirrored (the caption would then be wrong)
+        self.sided = np.array([bool(re.search(r"\b(left|right)\b", t, re.I)) for t in data.captions], bool)
         clips = [c.clip for c in data.clips]
         self.grid = style_grid(clips)
         self.refs_by_style = {y: [i for i, c in enumerate(clips) if c.get("style") == STYLES[y]]
@@ -97,8 +106,25 @@ class StylePairs:
         w = self.data.lengths[idx].astype(np.float64)
         return w / w.sum()
 
+    def reference(self, rs: ClipArrays, caps: list[int], length: int, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, int]:
+        """A reference window (length, 263) of clip ``rs`` and one of its captions (-1: none): played at a
+        speed in [1 - ``ref_speed``, 1 + ``ref_speed``] and mirrored with ``augment.mirror_p`` unless the
+        caption names a side. Without augmentation the draws are the ones the stage always made."""
+        aug = self.augment
+        speed = float(rng.uniform(1.0 - aug.ref_speed, 1.0 + aug.ref_speed)) if aug.ref_speed > 0 else 1.0
+        need = length if speed == 1.0 else int(np.ceil(length * speed)) + 2  # source rows for ``length`` at speed
+        s0 = int(rng.integers(0, max(len(rs.features) - need, 0) + 1))
+        cap = int(caps[int(rng.integers(0, len(caps)))]) if caps else -1
+        mirrored = aug.mirror_p > 0 and bool(rng.random() < aug.mirror_p) and not (cap >= 0 and self.sided[cap])
+        win = (rs.mirror if mirrored else rs.features)[s0 : s0 + need]  # (<= need, 263)
+        if speed != 1.0 and len(win) >= 3:
+            win = speed_features(win, speed)
+        return crop(win, 0, length)[0], cap
+
     def sample(self, rng: np.random.Generator, batch: int, length: int, ref_length: int | None = None) -> dict:
         d = self.data
+        aug = self.augment
         ref_length = ref_length or length
         n_unl = batch // 2 if len(self.unlabelled) else 0
         content = np.concatenate([rng.choice(self.bandai, batch - n_unl, p=self._weights(self.bandai)),
@@ -116,26 +142,27 @@ class StylePairs:
             shared = j is not None and body_group(d.clips[j].clip) == body_group(cc.clip)
             k = int(rng.integers(0, len(cc.betas))) if (j is None or shared) else 0
             start = int(rng.integers(0, max(len(cc.features) - length, 0) + 1))
-            rows["x_c"].append(crop(cc.features, start, length)[0])
-            rows["x_plain"].append(crop(cc.targets[k], start, length)[0])
+            mc = aug.mirror_p > 0 and bool(rng.random() < aug.mirror_p)  # no draw when off: same batches as before
+            targets = cc.mirror_targets if mc else cc.targets
+            rows["x_c"].append(crop(cc.mirror if mc else cc.features, start, length)[0])
+            rows["x_plain"].append(crop(targets[k], start, length)[0])
             if j is None:
                 rows["x_target"].append(rows["x_plain"][-1])
                 rows["has_target"].append(False)
-            else:
-                tgt = d.clips[j].targets[k] if j != i_c else cc.targets[k]
+            else:  # mirroring is per frame: the DTW rows of the unmirrored clips hold
+                tc = d.clips[j]
+                tgt = (tc.mirror_targets if mc else tc.targets)[k] if j != i_c else targets[k]
                 warped = tgt if j == i_c else tgt[self.match(i_c, j)]
                 rows["x_target"].append(crop(warped, start, length)[0])
                 rows["has_target"].append(True)
-            rs = d.clips[i_s]
-            s0 = int(rng.integers(0, max(len(rs.features) - ref_length, 0) + 1))
-            rows["x_s"].append(crop(rs.features, s0, ref_length)[0])
+            x_s, cap = self.reference(d.clips[i_s], d.clip_captions[i_s], ref_length, rng)
+            rows["x_s"].append(x_s)
             rows["beta"].append(cc.betas[k])
             rows["bone_target"].append(cc.bones[k, 1:])
             rows["bone_neutral"].append(cc.bones[0, 1:])
             rows["style_label"].append(y)
-            rows["content_label"].append(int(d.content[i_c]))
-            caps = d.clip_captions[i_s]
-            rows["caption"].append(int(caps[int(rng.integers(0, len(caps)))]) if caps else -1)
+            rows["content_label"].append(int(d.mirror_content[i_c] if mc else d.content[i_c]))
+            rows["caption"].append(cap)
         out = {k: np.stack(v) if k not in ("has_target", "style_label", "content_label", "caption") else np.array(v)
                for k, v in rows.items()}
         for k in ("x_c", "x_s", "x_target", "x_plain"):
@@ -278,7 +305,7 @@ def train_style(s: TrainSettings, resume: bool = False, model_config: ModelConfi
     steps = s.steps or DEFAULT_STEPS.get(cfg.name, 1500)
     ocfg = stage_optim(cfg.style_optim, s, steps)  # --lr, --warmup and --batch override the config's
     batch = ocfg.batch_size * dist.world  # the global batch (one process: --batch)
-    pairs = {sp: StylePairs(d) for sp, d in data.items()}
+    pairs = {sp: StylePairs(d, cfg.augment if sp == "train" else None) for sp, d in data.items()}
     steps_per_epoch = max(1, int(np.ceil(len(pairs["train"].bandai) / max(1, batch - batch // 2))))
     trainer = StyleTrainer(model, clf_a, content, steps, steps_per_epoch, optim=ocfg)
     run = Run(s, cfg, fp, dist)

@@ -211,3 +211,40 @@ def test_leave_dataset_out_and_aux_kinds(tiny_data, weights_dir):
     assert read_checkpoint(s.run_dir / "style_classifier_b.safetensors").extra["exclude_dataset"] == left_out
     with pytest.raises(ConfigError, match="unknown model"):
         train_aux(replace(s, kinds="style_classifier_c"), model_config=TINY)
+
+
+def test_style_pairs_augmentations_keep_the_style(tiny_data):
+    """``augment``: a mirrored reference is a window of the clip's mirror (never when its caption names a
+    side), a sped-up one is the clip replayed (``speed_features``); mirrored content rows carry the mirrored
+    content label; without augmentation nothing is mirrored or resampled."""
+    from morphostyle.model.config import AugmentConfig
+    from morphostyle.model.train.data import PairPool, WindowData, load_clips
+    from morphostyle.model.train.style import StylePairs
+    from morphostyle.motion.data.dataset import ClipCache
+
+    cache = ClipCache(tiny_data / "clips")
+    data = WindowData(load_clips(cache, PairPool(tiny_data / "pairs"), list(cache.clips)), *cache.stats())
+    rs = next(c for c in data.clips if c.clip.get("style"))
+    L = 16
+
+    def windows_of(arr: np.ndarray) -> set[bytes]:
+        return {np.ascontiguousarray(arr[a : a + L]).tobytes() for a in range(len(arr) - L + 1)}
+
+    plain, mirror = windows_of(rs.features), windows_of(rs.mirror)
+    off = StylePairs(data)
+    on = StylePairs(data, AugmentConfig(mirror_p=1.0))
+    for seed in range(5):
+        assert off.reference(rs, [], L, np.random.default_rng(seed))[0].tobytes() in plain
+        assert on.reference(rs, [], L, np.random.default_rng(seed))[0].tobytes() in mirror
+    if data.captions:  # a caption naming a side keeps the reference as it is
+        on.sided[:] = True
+        x, cap = on.reference(rs, [0], L, np.random.default_rng(0))
+        assert cap == 0 and x.tobytes() in plain
+    fast = StylePairs(data, AugmentConfig(ref_speed=0.1))
+    x, _ = fast.reference(rs, [], L, np.random.default_rng(1))
+    assert x.shape == (L, 263) and np.isfinite(x).all() and x.tobytes() not in plain
+    # content rows: with mirror_p 1 every labelled row's content label is the mirrored one
+    b = on.sample(np.random.default_rng(0), 8, L)
+    mirrored_labels = set(data.mirror_content[data.content >= 0].tolist())
+    assert set(b["content_label"][b["content_label"] >= 0].tolist()) <= mirrored_labels
+    assert b["x_c"].shape == (8, L, 263)

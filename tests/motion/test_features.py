@@ -1,6 +1,7 @@
 """HumanML3D features: conformance with the dataset's sample, invariants of extraction and recovery."""
 
 import numpy as np
+import pytest
 import torch
 
 from morphostyle.motion import features as F
@@ -81,6 +82,21 @@ def test_mirror_features_is_an_involution_and_mirrors_positions():
     mirrored = F.mirror_features(feats)
     assert np.abs(F.mirror_features(mirrored) - feats).max() < 1e-8
     assert np.abs(F.recover_all_frames(mirrored) - mirror_positions(placed)).max() < 1e-9
+
+
+def test_speed_features_plays_the_same_motion_faster_or_slower():
+    feats, placed = F.extract_features(_walk(seed=2), return_positions=True)
+    assert np.abs(F.speed_features(feats, 1.0) - feats).max() < 1e-8  # speed 1 is the identity
+    for speed in (0.9, 1.1):
+        fast = F.speed_features(feats, speed)
+        assert abs(len(fast) - len(feats) / speed) <= 2
+        # the root covers the same path in 1 / speed of the time: per-frame root velocity x speed
+        ratio = np.linalg.norm(fast[:, 1:3].sum(0)) / np.linalg.norm(feats[:, 1:3].sum(0))
+        assert abs(ratio - 1.0) < 0.03
+        assert abs(np.abs(fast[:, 2]).mean() / np.abs(feats[:, 2]).mean() - speed) < 0.03
+        assert np.abs(F.recover_all_frames(fast)[-1] - placed[-1]).max() < 0.1  # it ends where it ended (a frame)
+    with pytest.raises(ValueError):
+        F.speed_features(feats, 0.0)
 
 
 def test_foot_contacts_follow_velocity_threshold():
