@@ -12,6 +12,7 @@ declare -A CHANGE=(
     [film-tune]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true"  # + the branch's own decoder, fine-tuned
     [tune]="--set mpsm.decoder_tune=true"                                # paper design + its own decoder, fine-tuned
     [film-tune-p4]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0"  # L_plain x4
+    [film-tune-aug]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set augment.mirror_p=0.5 --set augment.ref_speed=0.1"  # the shipped recipe + mirroring, reference speed +-10 %
     [film-tune-p4-aug]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set augment.mirror_p=0.5 --set augment.ref_speed=0.1"  # + mirroring, reference speed +-10 %
 )
 
