@@ -16,6 +16,9 @@ from morphostyle.errors import ConfigError
 
 
 def _stylizer(args: argparse.Namespace):
+    from morphostyle.runtime.native import bound_native_caches
+
+    bound_native_caches()  # before the process's first convolution
     import torch
 
     from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
@@ -150,6 +153,9 @@ def cmd_vmc(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    from morphostyle.runtime.native import bound_native_caches
+
+    bound_native_caches()  # the benchmarked worker runs as ``serve`` runs it
     from morphostyle.runtime.bench import BenchConfig, run_bench, run_soak
 
     if args.workers:

@@ -59,6 +59,9 @@ def child_init(blob: bytes, max_frames: int, nice: int = CHILD_NICE) -> None:
         os.nice(nice)
     except OSError:  # pragma: no cover - some platforms refuse
         pass
+    from morphostyle.runtime.native import bound_native_caches
+
+    bound_native_caches()
     import torch
 
     torch.set_num_threads(1)
