@@ -5,7 +5,7 @@ scratch and reordered weights) per distinct input shape, up to ``ONEDNN_PRIMITIV
 primitives (oneDNN's default: 1,024). The worker batches 1 to ``max_batch`` windows per forward,
 so every batch size is a new shape, and a serving process's memory grows for minutes until the
 cache is full: that was the soak's RSS growth after warm-up. Measured (1,200 forwards of the shipped
-model with batch sizes drawn from 1-48, one process each, `/tmp`-free script in the issue note):
+model with batch sizes drawn from 1-48, one process each: ``scripts/rss_batch_shapes.py``):
 RSS 304 -> 727 MiB at the default capacity, 301 -> 417 MiB with the cache off.
 
 ``bound_native_caches`` sets a smaller capacity unless the user set one: the primitives of the
