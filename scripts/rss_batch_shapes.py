@@ -1,7 +1,7 @@
 """RSS of a process running the shipped model over random batch sizes (what a worker does), to see
 what oneDNN's primitive cache holds (runtime/native.py; docs/runtime.md, "Soak").
 
-    python scripts/rss_batch_shapes.py                  # oneDNN's default capacity (or $ONEDNN_PRIMITIVE_CACHE_CAPACITY)
+    python scripts/rss_batch_shapes.py                  # the default (or $ONEDNN_PRIMITIVE_CACHE_CAPACITY)
     python scripts/rss_batch_shapes.py --capacity 128   # the runtime's bound, set before the first forward
     python scripts/rss_batch_shapes.py --capacity 0     # no cache
 
