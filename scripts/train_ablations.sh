@@ -10,6 +10,8 @@
 # Names: concat adain no-gate no-routing k22 no-contrastive no-shape-loss; and the sweeps rank-4 rank-64
 # k4 dropout-0.3 (copied to model/weights/sweeps/NAME instead). Each run takes 8-12 min at 1 thread on
 # this project's 2-core machine (two at a time).
+# The committed ablations and sweeps were trained on the first backbone (2026-12-12) and live in
+# model/weights/v1/ beside it; runs of this script on the shipped backbone go to model/weights/ablations/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_WAIT_POLICY=PASSIVE HF_HUB_OFFLINE=1

@@ -148,8 +148,8 @@ def register(sub) -> None:
                                    "                     checkpoint folder on one split, written to OUT/report.json\n"
                                    "(--draw-set redraws the evaluation set, alone or before --report.)",
                        epilog="examples:\n"
-                              "  morphostyle eval --report docs --ablations model/weights/ablations "
-                              "--ablations model/weights/sweeps --threads 1\n"
+                              "  morphostyle eval --report docs --ablations model/weights/v1/ablations "
+                              "--ablations model/weights/v1/sweeps --threads 1\n"
                               "  morphostyle eval --parts                # all four parts on the test split\n"
                               "  morphostyle eval --parts sra --split val --weights runs/exp-base/snapshots/400 "
                               "--alphas 0.5 1 --out runs/exp-base/val-400")
@@ -177,7 +177,7 @@ def register(sub) -> None:
                         "alignment model come from --weights when the folder has none)")
     g.add_argument("--ablations", metavar="DIR", action="append",
                    help="add every sub-folder of DIR holding a style.safetensors as an ablation row, named "
-                        "after the sub-folder (repeatable; e.g. model/weights/ablations, model/weights/sweeps)")
+                        "after the sub-folder (repeatable; e.g. model/weights/v1/ablations, model/weights/v1/sweeps)")
     g.add_argument("--references", metavar="DIR", help="folder of BVH style references (cross-dataset)")
     g.add_argument("--label-map", metavar="FILE", help="JSON/TOML: BVH file name -> style label")
     g.add_argument("--no-efficiency", action="store_true", help="skip the parameter/FLOP/latency section")

@@ -45,6 +45,8 @@ from morphostyle.motion import features as F
 from morphostyle.motion.data.labels import STYLES
 from morphostyle.motion.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
 
+VARIANT_DIRS = (WEIGHTS_DIR / "v1",)  # shipped variants on an earlier backbone, each folder with its backbone
+
 
 @dataclass(frozen=True)
 class StylizerConfig:
@@ -137,9 +139,21 @@ class Stylizer:
 
     @staticmethod
     def resolve_checkpoint(weights: Path | str, name: str, base: Path | str = WEIGHTS_DIR) -> Path:
-        """``weights/name``, or ``base/name`` when a style-branch folder has none (frozen models, judges)."""
+        """``weights/name``; for a folder inside ``base``, else the nearest folder above it that has the
+        file (the variants in ``model/weights/v1/`` share that folder's backbone); else ``base/name``
+        (frozen models, judges)."""
         own = Path(weights) / name
-        return own if own.is_file() else Path(base) / name
+        if own.is_file():
+            return own
+        root = Path(base).resolve()
+        here = Path(weights).resolve()
+        if root in here.parents:
+            for folder in here.parents:
+                if folder == root:
+                    break
+                if (folder / name).is_file():
+                    return folder / name
+        return Path(base) / name
 
     @classmethod
     def load(cls, weights: Path | str = WEIGHTS_DIR, config: StylizerConfig = StylizerConfig(),
@@ -147,8 +161,10 @@ class Stylizer:
         """The checkpoints in ``weights``: style branch and presets, with the backbone and alignment model.
 
         A style-branch folder (only ``style.safetensors`` and ``presets.safetensors``, as the ablations
-        in ``model/weights/ablations/`` are) takes the frozen backbone and alignment model from ``base``
-        (the shipped weights); the style checkpoint's configuration must match that backbone's.
+        in ``model/weights/v1/ablations/`` are) takes the frozen backbone and alignment model from the
+        nearest folder above it that has them, else from ``base`` (``resolve_checkpoint``); the style
+        checkpoint's configuration must match that backbone's. A shipped variant can be named alone
+        (``"paper-design"``): it is looked up in ``model/weights/`` and then in ``VARIANT_DIRS``.
 
         Feature Mean/Std come from the backbone's buffers only. A presets file also stores the
         Mean/Std it was computed with (``__mean__``, ``__std__``, written by the style stage); they
@@ -160,8 +176,11 @@ class Stylizer:
         from morphostyle.model.checkpoint import load_module, read_checkpoint
 
         weights, base = Path(weights), Path(base)
-        if not weights.is_dir() and len(weights.parts) == 1 and (WEIGHTS_DIR / weights).is_dir():
-            weights = WEIGHTS_DIR / weights  # a shipped variant by name, e.g. "paper-design"
+        if not weights.is_dir() and len(weights.parts) == 1:  # a shipped variant by name, e.g. "paper-design"
+            for folder in (WEIGHTS_DIR, *VARIANT_DIRS):
+                if (folder / weights).is_dir():
+                    weights = folder / weights
+                    break
         own = ["style.safetensors", "presets.safetensors"]
         missing = [n for n in own if not (weights / n).is_file()]
         frozen = {n: cls.resolve_checkpoint(weights, n, base)

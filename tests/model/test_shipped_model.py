@@ -132,7 +132,7 @@ ABLATIONS = {
 }
 
 
-# The committed sweep checkpoints (same script, model/weights/sweeps).
+# The committed sweep checkpoints (same script, model/weights/v1/sweeps).
 SWEEPS = {
     "rank-4": ["mpsm.rank: 16 != 4"],
     "rank-64": ["mpsm.rank: 16 != 64"],
@@ -146,10 +146,10 @@ def test_ablation_checkpoints_differ_from_the_shipped_one_by_their_change_only(s
     from morphostyle.model.checkpoint import read_checkpoint
     from morphostyle.model.config import diff
 
-    root = WEIGHTS_DIR / folder
+    root = WEIGHTS_DIR / "v1" / folder
     assert sorted(p.name for p in root.iterdir() if p.is_dir()) == sorted(changes)
-    # the ablations and sweeps are the paper's design (MPSM only, model/weights/paper-design) with one change each
-    reference = read_checkpoint(WEIGHTS_DIR / "paper-design" / "style.safetensors")
+    # the ablations and sweeps are the paper's design (MPSM only, model/weights/v1/paper-design) with one change each
+    reference = read_checkpoint(WEIGHTS_DIR / "v1" / "paper-design" / "style.safetensors")
     for name, expected in changes.items():
         ck = read_checkpoint(root / name / "style.safetensors")
         assert [d for d in diff(reference.config, ck.config) if not d.startswith("name:")] == expected, name
@@ -159,6 +159,17 @@ def test_ablation_checkpoints_differ_from_the_shipped_one_by_their_change_only(s
 
 def test_a_shipped_variant_loads_by_its_name():
     by_name = Stylizer.load("paper-design")
-    by_path = Stylizer.load(WEIGHTS_DIR / "paper-design")
+    by_path = Stylizer.load(WEIGHTS_DIR / "v1" / "paper-design")
     assert by_name.checkpoint_id == by_path.checkpoint_id
     assert by_name.checkpoint_id != Stylizer.load().checkpoint_id  # not the default branch
+
+
+def test_variants_take_the_backbone_of_the_nearest_folder_above_them(tmp_path):
+    """model/weights/v1/ holds the backbone its variants were trained on; what a variant lacks and v1/ lacks
+    too (the alignment model) comes from model/weights/; a folder outside model/weights/ takes model/weights/."""
+    v1 = WEIGHTS_DIR / "v1"
+    resolve = Stylizer.resolve_checkpoint
+    assert resolve(v1 / "ablations" / "adain", "backbone.safetensors").resolve() == v1 / "backbone.safetensors"
+    assert resolve(v1 / "film", "alignment.safetensors").resolve() == WEIGHTS_DIR / "alignment.safetensors"
+    assert resolve(tmp_path, "backbone.safetensors").resolve() == WEIGHTS_DIR / "backbone.safetensors"
+    assert resolve(WEIGHTS_DIR, "backbone.safetensors").resolve() == WEIGHTS_DIR / "backbone.safetensors"
