@@ -44,6 +44,19 @@ from morphostyle.model.eval.scoring import group_scores, score, shape_response
 from morphostyle.motion.data.labels import CONTENTS, STYLES
 
 
+def _shown_path(path: Path) -> str:
+    """A checkpoint path as the report shows it: relative to the repository when inside it."""
+    path, repo = Path(path).resolve(), REPO.resolve()
+    return str(path.relative_to(repo)) if repo in path.parents else str(path)
+
+
+def backbone_of(folder: Path | str, base: Path | str | None = None) -> Path:
+    """The backbone checkpoint a weights folder runs on (``Stylizer.resolve_checkpoint``)."""
+    from morphostyle.model.infer.stylizer import Stylizer
+
+    return Stylizer.resolve_checkpoint(folder, "backbone.safetensors", *([base] if base is not None else []))
+
+
 def real_reference_set(cache, cfg: EvalConfig, limit: int | None = None) -> list[np.ndarray]:
     """The real motion distribution for FID: every labelled test clip's first window on each of its
     pair-pool bodies (the canonical body only if there is no pool)."""
@@ -114,7 +127,9 @@ def _run_evaluation(stylizer, cfg: EvalConfig, weights: Path | str, untrained: b
         methods[key] = run_a.morphostyle(cfg.alpha, desc=f"ablation {name}")
         emb_a = style_embeddings(st_a, cache, cfg, quick_limit)
         change = [d for d in config_diff(stylizer.model.cfg, st_a.model.cfg) if not d.startswith("name:")]
+        backbone = backbone_of(folder, weights)
         ablation_info[name] = {"row": key, "weights": folder, "checkpoint": st_a.checkpoint_id, "change": change,
+                               "backbone": _shown_path(backbone),
                                "gate": gate_contact(methods[key], st_a.model.cfg.downsample),
                                "tsne": tsne_of(emb_a, cfg.seed),
                                "offset_ratio": float(np.mean([o.offset_ratio for o in methods[key]]))}
@@ -175,6 +190,7 @@ def _run_evaluation(stylizer, cfg: EvalConfig, weights: Path | str, untrained: b
         "gate": gate,
         "injection": {k: float(np.mean([o.offset_ratio for o in v])) for k, v in methods.items()
                       if v and v[0] is not None and v[0].offset_ratio is not None},
+        "backbone_file": _shown_path(backbone_of(weights)),
         "ablations": {k: {kk: vv for kk, vv in v.items() if kk != "tsne"}
                       | {"silhouette_cosine": v["tsne"]["silhouette_cosine"]} for k, v in ablation_info.items()},
         "routing": routing,

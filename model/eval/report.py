@@ -370,12 +370,14 @@ def markdown(results: dict, eff: dict | None, command: str, files: dict[str, str
     if abl:
         L += ["## Ablations run", "", "Each is a style-stage run in the `small` configuration with one configuration "
               "change (below: the checkpoint's configuration against the shipped one's; the commands are in "
-              "docs/model.md), on the shipped backbone, alignment model and classifiers; its full row is in the "
-              "methods table.", "",
-              "| ablation | configuration vs shipped | SRA B top-1 | content acc | FID | foot skate (m/s) | "
+              "docs/model.md), on the backbone it was trained with (column backbone: `model/weights/v1/` holds the "
+              "first backbone, of 2026-12-12, beside the variants trained on it) and the shipped alignment model "
+              "and classifiers; its full row is in the methods table.", "",
+              "| ablation | backbone | configuration vs shipped | SRA B top-1 | content acc | FID | foot skate (m/s) | "
               "BoneLen-MAE dec. (cm) | gate contact / non-contact | mean offset ratio | s_g silhouette |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
-        L.append(f"| shipped | - | {_f(ms['sra_B']['top1'], pct=True)} | {_f(ms['content_acc'], pct=True)} | "
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+        L.append(f"| shipped | `{results.get('backbone_file', 'model/weights/backbone.safetensors')}` | - | "
+                 f"{_f(ms['sra_B']['top1'], pct=True)} | {_f(ms['content_acc'], pct=True)} | "
                  f"{_f(ms['fid'])} | {_f(ms['foot_skate'], 4)} | {_f(ms.get('bone_mae_decoder'), 2)} | "
                  f"{_f(results['gate']['contact'])} / {_f(results['gate']['non_contact'])} | "
                  f"{_f(results.get('injection', {}).get(main), 4)} | "
@@ -383,7 +385,8 @@ def markdown(results: dict, eff: dict | None, command: str, files: dict[str, str
         for k, v in abl.items():
             r = t[v["row"]]
             change = "; ".join(f"`{c}`" for c in v.get("change", [])) or "none"
-            L.append(f"| {k} | {change} | {_f(r['sra_B']['top1'], pct=True)} | {_f(r['content_acc'], pct=True)} | "
+            L.append(f"| {k} | `{v.get('backbone', '?')}` | {change} | {_f(r['sra_B']['top1'], pct=True)} | "
+                     f"{_f(r['content_acc'], pct=True)} | "
                      f"{_f(r['fid'])} | {_f(r['foot_skate'], 4)} | {_f(r.get('bone_mae_decoder'), 2)} | "
                      f"{_f(v['gate']['contact'])} / {_f(v['gate']['non_contact'])} | "
                      f"{_f(v['offset_ratio'], 4)} | {_f(v['silhouette_cosine'])} |")

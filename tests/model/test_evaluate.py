@@ -167,6 +167,9 @@ def test_report_files_and_shared_inputs(tiny_report):
     assert "ablation: seed-1 (alpha=0.5)" in t and "## Ablations run" in md
     # the ablation table states its configuration change against the shipped one
     assert "`mpsm.injection: 'mpsm' != 'concat'`" in md
+    # and the backbone it ran on: its own folder's (the report says which file)
+    assert data["results"]["ablations"]["seed-1"]["backbone"].endswith("ablation/backbone.safetensors")
+    assert "ablation/backbone.safetensors`" in md
     assert f"{t['style copy']['fid']:.3f}" in md
     assert len(data["bars"]) == 6 and all(isinstance(b["passed"], bool) for b in data["bars"])
     # Efficiency: measured FLOPs (a chunk's stylisation costs more than its plain reconstruction) and latency.
