@@ -16,6 +16,7 @@ would put the shared request/reply rules in a third module every reader has to o
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import time
 from collections import deque
@@ -74,6 +75,7 @@ class Sorted(Enum):
 
 STALE_CODES = frozenset({"unknown_stream", "out_of_order", "hello_required", "hello_repeated"})
 RESUME_EVENTS = zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_SUCCEEDED
+RESUME_RETRY_S = 1.0  # a full resume that did not finish (no welcome, interrupted) is tried again after this
 Step = tuple[m.Message, "type[m.Message] | None"]  # a resume step: a message and the reply it waits for (None: none)
 
 
@@ -104,6 +106,7 @@ class ClientCore:
         self.resuming = False
         self.resumes = 0  # how many times the streams were resumed
         self.resume_calls = 0  # resumes started (requests check it: a nested one may keep their reply)
+        self.resume_retry_at = 0.0  # a full resume that did not finish is tried again from then (0: none due)
         self.last_sent = time.monotonic()
 
     def note(self, msg: m.Message) -> m.Message | None:
@@ -112,6 +115,13 @@ class ClientCore:
         client resumes itself; frames renumbered (resume)."""
         if (isinstance(msg, m.Error) and msg.offending_seq is not None and msg.code in STALE_CODES
                 and msg.offending_seq < max(self.stale_below.get(None, -1), self.stale_below.get(msg.stream, -1))):
+            return None
+        if (isinstance(msg, m.Error) and msg.code == ErrorCode.HELLO_REQUIRED and self.mon is not None
+                and self.welcome is not None and not self.resuming):
+            # the worker does not know this connection: it restarted, and its handshake event may come later
+            # than these answers to what was queued for it. Resume now (the windows are re-sent from the book);
+            # rolling the numbering back to the refused window would break it.
+            self.down, self.resume_retry_at = True, time.monotonic()
             return None
         self.note_refused(msg)
         if isinstance(msg, m.Closed):  # the stream is over: its bar goes (a reused id starts clean)
@@ -174,6 +184,8 @@ class ClientCore:
                 up = True
         if up:
             return True, None
+        if self.down and self.resume_retry_at and time.monotonic() >= self.resume_retry_at:
+            return True, None
         if self.lost and not self.down and time.monotonic() >= self.lost_retry_at:
             return True, list(self.lost)
         return False, None
@@ -185,6 +197,8 @@ class ClientCore:
         back the reply, or the exception, from the client that runs it (``Client.run_steps``)."""
         self.resuming, self.down = True, False
         self.resume_calls += 1
+        self.resume_retry_at = 0.0
+        done = False
         try:
             if streams is None:  # the connection's bar is above every stream's: those entries go
                 self.stale_below = {None: self.seq.next_seq}
@@ -199,17 +213,20 @@ class ClientCore:
                 for sid in streams:
                     yield from self._reopen_lost_steps(sid)
             self.resumes += 1
+            done = True
         finally:
             self.resuming = False
+            if not done and streams is None:  # unanswered, refused or cancelled: windows wait, tried again later
+                self.down = True
+                self.resume_retry_at = time.monotonic() + RESUME_RETRY_S
 
     def _reopen_steps(self, sid: str) -> Generator[Step, Any, None]:
         """Open ``sid`` again with its first parameters and send its unanswered windows (and close)."""
         open_kw, windows, close = self.book.plan(sid)
         next_frame = self.next_frame.get(sid, 0)  # the user's numbering goes on
-        try:
-            yield self.open_msg(sid, **open_kw), m.StreamOpened
-        finally:
-            self.next_frame[sid] = next_frame
+        opening = self.open_msg(sid, **open_kw)  # (open_msg restarts the numbering: put the user's back at once,
+        self.next_frame[sid] = next_frame        # before another task can number a window while this one waits)
+        yield opening, m.StreamOpened
         for w in windows:
             yield w, None
         if close is not None:
@@ -232,9 +249,13 @@ class ClientCore:
             self._give_up(sid, err)
         except TimeoutError:
             self._give_up(sid, err)
+        except BaseException:  # interrupted (e.g. a cancelled task): the stream stays lost, tried again later
+            self.lost[sid] = err
+            raise
 
     def _give_up(self, sid: str, err: m.Error) -> None:
         self.book.streams.pop(sid, None)
+        self.stale_below.pop(sid, None)
         self.inbox.append(err)
 
     def heartbeat_due(self) -> bool:
@@ -551,6 +572,9 @@ class AsyncClient(ClientCore):
         self.sock = self.ctx.socket(zmq.DEALER)
         self.setup_socket(self.sock, linger_ms=linger_ms, resume=resume, keys=keys)
         self.sock.connect(endpoint)
+        self._resume_task: asyncio.Task | None = None  # the task running a resume; other tasks wait for it
+        self._resume_idle = asyncio.Event()
+        self._resume_idle.set()
 
     @classmethod
     async def connect(cls, endpoint: str = DEFAULT_ENDPOINT, **kw: Any) -> AsyncClient:
@@ -565,9 +589,18 @@ class AsyncClient(ClientCore):
 
     # ------------------------------------------------------------------------------ wire
 
+    async def _await_resume(self) -> bool:
+        """Wait while another task runs a resume (its replies and its sends come first); True if it waited."""
+        waited = False
+        while self.resuming and self._resume_task is not asyncio.current_task():
+            waited = True
+            await self._resume_idle.wait()
+        return waited
+
     async def send(self, msg: m.Message) -> m.Message:
         """Stamp (seq, ts) and send any message; returns the stamped message (kept while the connection
-        is down, as ``Client.send``)."""
+        is down, as ``Client.send``). While another task resumes the streams it waits for the resume."""
+        await self._await_resume()
         await self._watch()
         msg, kept, hold = self.outgoing(msg)
         if hold:
@@ -585,27 +618,48 @@ class AsyncClient(ClientCore):
             await self.run_steps(self.resume_steps(streams))
 
     async def run_steps(self, steps: Generator[Step, Any, None]) -> None:
-        """``Client.run_steps``, awaiting each send and request."""
-        result: Any = None
-        error: BaseException | None = None
-        while True:
-            try:
-                msg, reply = steps.throw(error) if error is not None else steps.send(result)
-            except StopIteration:
-                return
-            result, error = None, None
-            try:
-                result = await (self.send(msg) if reply is None else self.request(msg, reply))
-            except BaseException as exc:  # the steps decide (a refused re-open); unhandled, it propagates
-                error = exc
+        """``Client.run_steps``, awaiting each send and request; other tasks wait until it is done."""
+        self._resume_task = asyncio.current_task()
+        self._resume_idle.clear()
+        try:
+            result: Any = None
+            error: BaseException | None = None
+            while True:
+                try:
+                    msg, reply = steps.throw(error) if error is not None else steps.send(result)
+                except StopIteration:
+                    return
+                result, error = None, None
+                try:
+                    result = await (self.send(msg) if reply is None else self.request(msg, reply))
+                except BaseException as exc:  # the steps decide (a refused re-open); unhandled, it propagates
+                    error = exc
+        finally:
+            steps.close()
+            self._resume_task = None
+            self._resume_idle.set()
 
-    async def _recv_wire(self, timeout: float | None) -> m.Message | None:
+    async def _recv_wire(self, timeout: float | None, kept_first: bool = False,
+                         want: m.Message | None = None) -> m.Message | None:
+        """The next message off the socket (``kept_first``: or the inbox's first, after waiting for another
+        task's resume; ``want``: or the reply to that message, if another task set it aside)."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
+            if await self._await_resume() and kept_first and self.inbox:  # what the resume set aside comes first
+                return self.inbox.popleft()
+            if want is not None and (kept := self.kept_reply(want)) is not None:
+                return kept
             await self._watch()
             left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
             if await self.sock.poll(self.poll_ms(self.wait_slice(left))):
-                msg = self.note(self.decode_reply(await self.sock.recv_multipart(copy=False)))
+                try:  # without waiting: another task's poll may have seen the same message and taken it
+                    frames = await self.sock.recv_multipart(flags=zmq.NOBLOCK, copy=False)
+                except zmq.Again:
+                    continue
+                msg = self.note(self.decode_reply(frames))
+                if msg is not None and self.resuming and self._resume_task is not asyncio.current_task():
+                    self.inbox.append(msg)  # read while another task resumes: it may be that resume's reply
+                    continue
                 if msg is not None:
                     return msg
                 continue
@@ -618,7 +672,7 @@ class AsyncClient(ClientCore):
         """The next message from the worker (kept ones first); None after ``timeout`` seconds."""
         if self.inbox:
             return self.inbox.popleft()
-        return await self._recv_wire(self.recv_timeout(timeout))
+        return await self._recv_wire(self.recv_timeout(timeout), kept_first=True)
 
     async def drain(self) -> int:
         """Keep every message already waiting on the socket without waiting; returns how many."""
@@ -635,7 +689,7 @@ class AsyncClient(ClientCore):
         resumes = self.resume_calls
         while True:
             left = deadline - time.monotonic()
-            got = await self._recv_wire(left) if left > 0 else None
+            got = await self._recv_wire(left, want=sent) if left > 0 else None
             if self.resume_calls != resumes:  # a resume ran inside _recv_wire: its requests kept what was not theirs
                 resumes = self.resume_calls
                 kept = self.kept_reply(sent)
@@ -663,6 +717,7 @@ class AsyncClient(ClientCore):
     async def send_window(self, stream: str, *, first_frame: int | None = None, positions: np.ndarray | None = None,
                           rotations: np.ndarray | None = None, root: np.ndarray | None = None,
                           features: np.ndarray | None = None) -> m.Window:
+        await self._await_resume()  # numbered after another task's resume, which may renumber the stream
         return await self.send(self.window_msg(stream, first_frame, positions=positions, rotations=rotations,
                                                root=root, features=features))
 

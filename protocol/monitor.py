@@ -37,7 +37,7 @@ class EventDrain:
         # asyncio socket's own get_monitor_socket would give an asyncio PAIR, which a thread cannot poll
         addr = f"inproc://morphostyle-monitor-{next(_ADDRESSES)}-{id(self):x}"
         sock.monitor(addr, events | zmq.EVENT_MONITOR_STOPPED)
-        self._ctx = zmq.Context.shadow(sock.context.underlying)
+        self._ctx = zmq.Context(shadow=sock.context)  # keeps a reference to the socket's context
         self._mon: zmq.Socket = self._ctx.socket(zmq.PAIR)
         self._mon.connect(addr)
         self._events: deque[int] = deque(maxlen=keep)

@@ -2,23 +2,25 @@
 
 torch runs its CPU convolutions through oneDNN, which keeps one compiled primitive (with its
 scratch and reordered weights) per distinct input shape, up to ``ONEDNN_PRIMITIVE_CACHE_CAPACITY``
-primitives (oneDNN's default: 1,024). The worker batches 1 to ``max_batch`` windows per forward,
-so every batch size is a new shape, and a serving process's memory grows for minutes until the
-cache is full: that was the soak's RSS growth after warm-up. Measured (1,200 forwards of the shipped
-model with batch sizes drawn from 1-48, one process each: ``scripts/rss_batch_shapes.py``):
-RSS 304 -> 727 MiB at the default capacity, 301 -> 417 MiB with the cache off.
+primitives (oneDNN's default: 1,024). A forward of the shipped model creates 13-36 primitives per
+batch size, and the worker batches 1 to ``max_batch`` windows, so a serving process's memory grew
+for minutes as rarer batch sizes came. Measured with ``scripts/rss_batch_shapes.py`` (1,200 forwards,
+batch sizes drawn from 1-48, unpadded): RSS 304 -> 727 MiB at the default capacity, rising until
+about 600 forwards; 301 -> 417 MiB flat with the cache off (every primitive recompiled each time).
 
-``bound_native_caches`` sets a smaller capacity unless the user set one: the primitives of the
-batch sizes in use stay cached (LRU), and the memory they hold is bounded and reached during the
-warm-up. It must run before the process's first convolution (oneDNN reads the variable when it
-creates its cache), so the runtime's commands call it first, and so does the offload process.
+Two bounds together: ``Stylizer.stylize_windows`` pads every forward to one of few batch shapes
+(``batch_bucket``: 11 up to a batch of 32), and ``bound_native_caches`` sets a capacity of 512,
+above what those shapes need, so nothing is recompiled once each shape was seen and the memory the
+cache holds is bounded. It must run before the process's first convolution (oneDNN reads the
+variable when it creates its cache), so the runtime's commands call it first, and so does the
+offload process.
 """
 
 from __future__ import annotations
 
 import os
 
-PRIMITIVE_CACHE = 128  # oneDNN primitives kept per process (each about 0.3 MiB here); oneDNN's default is 1,024
+PRIMITIVE_CACHE = 512  # oneDNN primitives kept per process (11 batch shapes x <= 36); oneDNN's default is 1,024
 ENV = "ONEDNN_PRIMITIVE_CACHE_CAPACITY"
 
 

@@ -48,6 +48,12 @@ from morphostyle.motion.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skelet
 VARIANT_DIRS = (WEIGHTS_DIR / "v1",)  # shipped variants on an earlier backbone, each folder with its backbone
 
 
+def batch_bucket(n: int) -> int:
+    """The batch a forward of ``n`` windows runs at: ``n`` up to 4, else ``n`` rounded up to a multiple of 4
+    (at most 3 padded rows; 11 shapes up to a batch of 32)."""
+    return n if n <= 4 else -(-n // 4) * 4
+
+
 @dataclass(frozen=True)
 class StylizerConfig:
     """Inference settings."""
@@ -59,6 +65,8 @@ class StylizerConfig:
     style_cache: int = 256  # style codes kept (LRU)
     body_cache: int = 64  # bodies kept (LRU)
     device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
+    batch_buckets: bool = True  # pad a forward's batch to 1, 2, 3, 4 or a multiple of 4 windows (batch_bucket):
+    # few distinct shapes, so oneDNN keeps one compiled primitive set per bucket (runtime/native.py)
     precision: str = "fp32"  # "bf16": forward passes under bfloat16 autocast (faster on CPUs with AVX512-BF16 or
     # AMX and on GPUs; outputs move by a few mm: docs/runtime.md); "fp32" is exact
     # finishing beyond exact bones: foot locking, floor, root tracking (windows.FinishConfig); offline the
@@ -340,6 +348,11 @@ class Stylizer:
         down = self.model.cfg.downsample
         width = max(self.config.chunk, max(len(w) for w in windows))
         width = -(-width // down) * down
+        n = len(windows)
+        if self.config.batch_buckets and batch_bucket(n) > n:  # pad rows repeat the first window; dropped below
+            extra = batch_bucket(n) - n
+            windows, styles = list(windows) + [windows[0]] * extra, list(styles) + [styles[0]] * extra
+            betas, alphas = list(betas) + [betas[0]] * extra, list(alphas) + [alphas[0]] * extra
         batch = np.stack([np.pad(np.asarray(w, np.float32), ((0, width - len(w)), (0, 0)), mode="edge")
                           for w in windows])  # (B, W, 263)
         x = self.normalize(batch)
@@ -349,7 +362,7 @@ class Stylizer:
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bf16"):
             out = self.model.stylize(x, s, beta, alpha)[0]  # (B, W, 263)
         raw = self.denormalize(out.float())
-        return [raw[i, : len(w)] for i, w in enumerate(windows)]
+        return [raw[i, : len(w)] for i, w in enumerate(windows[:n])]
 
     def check_alpha(self, alpha: float | None) -> float:
         a = self.default_alpha if alpha is None else float(alpha)

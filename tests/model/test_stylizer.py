@@ -51,6 +51,23 @@ def test_batched_equals_unbatched(st, walk):
         assert np.allclose(together[i], alone, atol=1e-5)
 
 
+def test_batches_run_at_few_shapes_and_padding_changes_no_result(st, walk):
+    from dataclasses import replace
+
+    from morphostyle.model.infer.stylizer import Stylizer, batch_bucket
+
+    assert [batch_bucket(n) for n in (1, 2, 3, 4, 5, 8, 9, 31, 32)] == [1, 2, 3, 4, 8, 8, 12, 32, 32]
+    assert len({batch_bucket(n) for n in range(1, 33)}) == 11
+    feats = st.features_of(walk)
+    wins = [feats[a : a + 196] for a in (0, 20, 40, 60, 80)]  # 5 windows: padded to 8
+    styles = [st.style_code("elderly")] * 5
+    betas = [st.body("child").beta] * 5
+    plain = Stylizer(st.model, st.presets, st.checkpoint_id, replace(st.config, batch_buckets=False))
+    padded = st.stylize_windows(wins, styles, betas, [1.0] * 5)
+    exact = plain.stylize_windows(wins, styles, betas, [1.0] * 5)
+    assert len(padded) == 5 and all(np.allclose(a, b, atol=1e-5) for a, b in zip(padded, exact, strict=True))
+
+
 def test_long_clip_is_continuous_with_exact_bones_and_rotations(st, walk):
     out = st.stylize(walk, "elderly", "child", 1.0)
     assert out.joints.shape == walk.shape and np.isfinite(out.joints).all()

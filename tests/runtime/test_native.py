@@ -1,6 +1,6 @@
 """``runtime.native.bound_native_caches``: the serving process bounds oneDNN's primitive cache unless the
 user chose a capacity, and the bound holds in a real process (``morphostyle serve`` sets it before its
-first convolution; the memory it saves is measured by ``morphostyle bench --soak``, docs/runtime.md)."""
+first convolution; the memory it bounds is measured by ``scripts/rss_batch_shapes.py``, docs/runtime.md)."""
 
 from __future__ import annotations
 

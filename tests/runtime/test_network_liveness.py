@@ -168,3 +168,47 @@ def test_kill9_client_frees_its_streams_at_once():
         again.open_stream("k0", fps=20.0)  # the id is free at once
         again.close()
         sub.close(0)
+
+
+def test_asyncio_producer_and_consumer_tasks_survive_a_worker_restart(walk):
+    """The usual asyncio pattern: one task sends windows, another iterates frames. A kill -9 of the worker and
+    a restart resume the stream once (the other task waits while the resume runs, so its windows are not
+    sent before the re-open and the resume's replies are not taken from it): every frame comes once."""
+    bind = f"tcp://127.0.0.1:{free_port()}"
+    proc = serve(bind)
+    state = {"proc": proc}
+
+    async def go() -> tuple[list[m.Frames], int]:
+        c = await AsyncClient.connect(bind, timeout=60)
+        await c.open_stream("a", fps=20.0, mode="stream", hop=10, lookahead=4)
+        got: list[m.Frames] = []
+
+        async def produce() -> None:
+            for i in range(0, 400, 10):
+                if i == 150:  # the worker dies mid-stream and comes back
+                    os.kill(state["proc"].pid, signal.SIGKILL)
+                    state["proc"].wait(10)
+                    state["proc"] = await asyncio.to_thread(serve, bind)
+                await c.send_window("a", positions=walk[i : i + 10])
+                await asyncio.sleep(0.1)
+            await c.close_stream("a")
+
+        async def consume() -> None:
+            async for f in c.frames("a", timeout=60):
+                got.append(f)
+
+        await asyncio.gather(produce(), consume())
+        resumes = c.resumes
+        c.close()
+        return got, resumes
+
+    try:
+        got, resumes = asyncio.run(asyncio.wait_for(go(), 120))
+        idx = np.concatenate([f.frame_index for f in got])
+        src = np.concatenate([f.source_frame for f in got])
+        assert np.array_equal(idx, np.arange(400)), (len(idx), idx[:5], idx[-5:])  # none lost, none repeated
+        assert np.all(np.diff(src) >= 0) and src[-1] == 399
+        assert resumes == 1
+    finally:
+        state["proc"].kill()
+        state["proc"].wait(10)
