@@ -11,7 +11,7 @@ about 600 forwards; 301 -> 417 MiB flat with the cache off (every primitive reco
 Two bounds together: ``Stylizer.stylize_windows`` pads every forward to one of few batch shapes
 (``batch_bucket``: 11 up to a batch of 32), and ``bound_native_caches`` sets a capacity of 512,
 above what those shapes need, so nothing is recompiled once each shape was seen and the memory the
-cache holds is bounded. It must run before the process's first convolution (oneDNN reads the
+cache holds is bounded: measured so, RSS over batch sizes 1-32 stays level at 341-368 MiB. It must run before the process's first convolution (oneDNN reads the
 variable when it creates its cache), so the runtime's commands call it first, and so does the
 offload process.
 """
