@@ -220,6 +220,15 @@ class ClientCore:
                 self.down = True
                 self.resume_retry_at = time.monotonic() + RESUME_RETRY_S
 
+    @staticmethod
+    def advance(steps: Generator[Step, Any, None], result: Any = None, error: BaseException | None = None
+                ) -> Step | None:
+        """The next step of ``steps`` given the last one's reply (or exception); None when they are done."""
+        try:
+            return steps.throw(error) if error is not None else steps.send(result)
+        except StopIteration:
+            return None
+
     def _reopen_steps(self, sid: str) -> Generator[Step, Any, None]:
         """Open ``sid`` again with its first parameters and send its unanswered windows (and close)."""
         open_kw, windows, close = self.book.plan(sid)
@@ -262,6 +271,18 @@ class ClientCore:
         """Nothing was sent for half the worker's heartbeat interval (and the connection is up)."""
         return (self.welcome is not None and not self.down and not self.resuming
                 and time.monotonic() - self.last_sent > self.welcome.heartbeat_s / 2)
+
+    def after_resume(self, sent: m.Message, got: m.Message | None, resumes: int) -> tuple[m.Message | None, int]:
+        """A request's next message, once a resume ran while it waited (``resume_calls`` moved past
+        ``resumes``): the resume's requests kept what was not theirs, the reply to ``sent`` among it; ``got``
+        then waits in the inbox. -> (message, resumes seen)."""
+        if self.resume_calls != resumes:
+            kept = self.kept_reply(sent)
+            if kept is not None:
+                if got is not None:
+                    self.inbox.append(got)
+                got = kept
+        return got, self.resume_calls
 
     def kept_reply(self, sent: m.Message) -> m.Message | None:
         """The message answering ``sent`` that a nested request (a resume) set aside in the inbox, if any."""
@@ -426,19 +447,16 @@ class Client(ClientCore):
 
     def run_steps(self, steps: Generator[Step, Any, None]) -> None:
         """Run ``ClientCore`` steps: send each message (waiting for its reply when it has one) and hand the
-        reply, or the exception, back to them."""
-        result: Any = None
-        error: BaseException | None = None
-        while True:
+        reply, or the exception, back to them (``ClientCore.advance``)."""
+        step = self.advance(steps)
+        while step is not None:
+            msg, reply = step
             try:
-                msg, reply = steps.throw(error) if error is not None else steps.send(result)
-            except StopIteration:
-                return
-            result, error = None, None
-            try:
-                result = self.send(msg) if reply is None else self.request(msg, reply)
+                got = self.send(msg) if reply is None else self.request(msg, reply)
             except BaseException as exc:  # the steps decide (a refused re-open); unhandled, it propagates
-                error = exc
+                step = self.advance(steps, error=exc)
+            else:
+                step = self.advance(steps, got)
 
     def _recv_wire(self, timeout: float | None) -> m.Message | None:
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -478,13 +496,7 @@ class Client(ClientCore):
         while True:
             left = deadline - time.monotonic()
             got = self._recv_wire(left) if left > 0 else None
-            if self.resume_calls != resumes:  # a resume ran inside _recv_wire: its requests kept what was not theirs
-                resumes = self.resume_calls
-                kept = self.kept_reply(sent)
-                if kept is not None:
-                    if got is not None:
-                        self.inbox.append(got)
-                    got = kept
+            got, resumes = self.after_resume(sent, got, resumes)
             if got is None:
                 raise self.no_reply(sent, reply)
             if (answer := self.match(sent, reply, got)) is not None:
@@ -622,18 +634,15 @@ class AsyncClient(ClientCore):
         self._resume_task = asyncio.current_task()
         self._resume_idle.clear()
         try:
-            result: Any = None
-            error: BaseException | None = None
-            while True:
+            step = self.advance(steps)
+            while step is not None:
+                msg, reply = step
                 try:
-                    msg, reply = steps.throw(error) if error is not None else steps.send(result)
-                except StopIteration:
-                    return
-                result, error = None, None
-                try:
-                    result = await (self.send(msg) if reply is None else self.request(msg, reply))
+                    got = await (self.send(msg) if reply is None else self.request(msg, reply))
                 except BaseException as exc:  # the steps decide (a refused re-open); unhandled, it propagates
-                    error = exc
+                    step = self.advance(steps, error=exc)
+                else:
+                    step = self.advance(steps, got)
         finally:
             steps.close()
             self._resume_task = None
@@ -690,13 +699,7 @@ class AsyncClient(ClientCore):
         while True:
             left = deadline - time.monotonic()
             got = await self._recv_wire(left, want=sent) if left > 0 else None
-            if self.resume_calls != resumes:  # a resume ran inside _recv_wire: its requests kept what was not theirs
-                resumes = self.resume_calls
-                kept = self.kept_reply(sent)
-                if kept is not None:
-                    if got is not None:
-                        self.inbox.append(got)
-                    got = kept
+            got, resumes = self.after_resume(sent, got, resumes)
             if got is None:
                 raise self.no_reply(sent, reply)
             if (answer := self.match(sent, reply, got)) is not None:
