@@ -4,6 +4,7 @@ what oneDNN's primitive cache holds (runtime/native.py; docs/runtime.md, "Soak")
     python scripts/rss_batch_shapes.py                  # the default (or $ONEDNN_PRIMITIVE_CACHE_CAPACITY)
     python scripts/rss_batch_shapes.py --capacity 128   # the runtime's bound, set before the first forward
     python scripts/rss_batch_shapes.py --capacity 0     # no cache
+    python scripts/rss_batch_shapes.py --no-buckets     # every batch size its own shape (before the padding)
 
 Prints the RSS (MiB) every ``--every`` forwards and the wall time.
 """
@@ -26,16 +27,17 @@ def main() -> None:
     ap.add_argument("--forwards", type=int, default=1200)
     ap.add_argument("--every", type=int, default=200)
     ap.add_argument("--max-batch", type=int, default=48)
+    ap.add_argument("--no-buckets", action="store_true", help="run every batch size unpadded (batch_buckets off)")
     args = ap.parse_args()
     if args.capacity is not None:
         os.environ["ONEDNN_PRIMITIVE_CACHE_CAPACITY"] = str(args.capacity)
     import numpy as np
     import torch
 
-    from morphostyle.model.infer.stylizer import Stylizer
+    from morphostyle.model.infer.stylizer import Stylizer, StylizerConfig
 
     torch.set_num_threads(1)
-    st = Stylizer.load()
+    st = Stylizer.load(config=StylizerConfig(batch_buckets=not args.no_buckets))
     rng = np.random.default_rng(0)
     x = rng.standard_normal((args.max_batch, 196, 263)).astype(np.float32) * 0.1 + st.model.backbone.feat_mean.numpy()
     style = st.presets[next(iter(st.presets))]
