@@ -15,8 +15,9 @@ previous frames left. So a clip processed in one call and the same clip processe
   floor (the foot's lowest joint on the floor); the lock's weight ramps in over ``blend_in`` frames
   and out over ``blend_out`` frames after release, so no pop is visible. The leg reaches the goal by a
   two-bone IK of hip-knee-ankle that keeps the bone lengths exactly and the knee in the plane it bent
-  in (its swing plane); the toe follows the ankle at its exact distance. Outside contact no joint of
-  the legs goes below the floor.
+  in (its swing plane); the toe follows the ankle at its exact distance. No joint of the legs goes
+  below the floor: a knee a low hip bends under it turns up about the hip-ankle line
+  (``knee_above_floor``).
 * ``RootTracker``: moves the whole body horizontally towards a reference root path (the performer's)
   with a bounded correction speed. It runs before the foot locker, which keeps planted feet planted,
   so following the performer never makes a stance foot slide: the correction shows up in the swing
@@ -115,6 +116,30 @@ def two_bone_ik(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, goal: np.n
     cos_t = np.clip((l1 * l1 + d * d - l2 * l2) / (2 * l1 * d), -1.0, 1.0)
     new_knee = hip + l1 * (cos_t * u + np.sqrt(1.0 - cos_t * cos_t) * n)
     return new_knee, goal
+
+
+def knee_above_floor(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, floor: float) -> np.ndarray:
+    """Knees (..., 3) turned about the hip-ankle line until they are at or above ``floor`` (or as high as
+    that circle goes); every argument (..., 3). Both leg bones keep their lengths exactly (the knee moves on
+    the circle of positions they allow), the ankle does not move, and the knee stays on the side of the
+    hip-ankle line it bent to. A knee already above the floor is returned unchanged."""
+    hip, knee, ankle = (np.asarray(v, np.float64) for v in (hip, knee, ankle))
+    u = _normalize(ankle - hip)  # (..., 3) the circle's axis
+    c = hip + u * np.sum((knee - hip) * u, axis=-1, keepdims=True)  # (..., 3) its centre
+    rv = knee - c  # (..., 3)
+    r = np.linalg.norm(rv, axis=-1, keepdims=True)  # (..., 1) its radius
+    m = np.array([0.0, 1.0, 0.0]) - u * u[..., 1:2]  # the circle's highest direction, unnormalised
+    m_y = np.linalg.norm(m, axis=-1, keepdims=True)  # (..., 1) = sin of the axis' angle to the vertical
+    below = (knee[..., 1:2] < floor) & (r > 1e-9) & (m_y > 1e-9)  # (..., 1)
+    if not below.any():
+        return knee
+    m = m / np.maximum(m_y, 1e-12)
+    v = np.cross(u, m)  # horizontal, completes the circle's basis
+    n = rv / np.maximum(r, 1e-12)
+    a, b = np.sum(n * m, axis=-1, keepdims=True), np.sum(n * v, axis=-1, keepdims=True)  # (..., 1)
+    a_new = np.clip((floor - c[..., 1:2]) / np.maximum(r * m_y, 1e-12), a, 1.0)
+    b_new = np.where(b < 0, -1.0, 1.0) * np.sqrt(np.maximum(1.0 - a_new * a_new, 0.0))
+    return np.where(below, c + r * (a_new * m + b_new * v), knee)
 
 
 def _unit3(x: float, y: float, z: float, eps: float = 1e-9) -> tuple[float, float, float]:
@@ -255,6 +280,7 @@ class FootLocker:
                 lifted = a_reached + horiz * np.sqrt(np.maximum(l_foot * l_foot - dy * dy, 0.0))
                 lifted[:, 1:2] += dy
                 t_goal = np.where(up, lifted, t_goal)
+            new_knee = knee_above_floor(p[:, hip], new_knee, a_reached, floor)  # a low hip can bend it under
             p[:, knee], p[:, ankle], p[:, toe] = new_knee, a_reached, t_goal
 
 

@@ -11,6 +11,7 @@ from morphostyle.motion.footlock import (
     TOES,
     FootLocker,
     RootTracker,
+    knee_above_floor,
     toe_skate,
     two_bone_ik,
 )
@@ -117,3 +118,29 @@ def test_two_bone_ik_batched_equals_one_by_one() -> None:
         ki, ai = two_bone_ik(hip[i], knee[i], ankle[i], goal[i], l1[i], l2[i])
         np.testing.assert_allclose(k[i], ki, atol=1e-12)
         np.testing.assert_allclose(a[i], ai, atol=1e-12)
+
+
+def test_a_knee_bent_under_the_floor_turns_up_with_exact_bones_and_the_ankle_kept() -> None:
+    """A crouch with the hip low: knees bent below the floor come up to it on the circle the two bones
+    allow (lengths exact, ankle fixed, same side of the hip-ankle line); knees above it do not move."""
+    rng = np.random.default_rng(0)
+    n = 500
+    hip = np.c_[rng.uniform(-0.3, 0.3, n), rng.uniform(0.15, 0.6, n), rng.uniform(-0.3, 0.3, n)]  # (n, 3)
+    ankle = np.c_[rng.uniform(-0.3, 0.3, n), np.full(n, 0.08), rng.uniform(-0.3, 0.3, n)]
+    bend = rng.normal(size=(n, 3))
+    knee, ankle = two_bone_ik(hip, hip + bend, ankle, ankle, 0.42, 0.40)  # a leg of exact lengths, any bend
+    out = knee_above_floor(hip, knee, ankle, 0.0)
+    u = (ankle - hip) / np.linalg.norm(ankle - hip, axis=-1, keepdims=True)
+    was_below = knee[:, 1] < 0.0
+    assert was_below.sum() > 20 and (~was_below).sum() > 20  # the fixture has both kinds
+    np.testing.assert_allclose(np.linalg.norm(out - hip, axis=-1), 0.42, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(ankle - out, axis=-1), 0.40, atol=1e-9)
+    np.testing.assert_array_equal(out[~was_below], knee[~was_below])
+    top = knee_above_floor(hip, knee, ankle, 10.0)  # an unreachable floor: the circle's highest point
+    # each knee that was under it is now on the floor, or as high as its circle goes
+    reach = np.isclose(out[:, 1], 0.0, atol=1e-9) | (out[:, 1] >= top[:, 1] - 1e-9)
+    assert reach[was_below].all()
+    side = np.sign(np.sum(np.cross(u, knee - hip) * [0, 1, 0], axis=-1))  # which side of the line it bent to
+    side_out = np.sign(np.sum(np.cross(u, out - hip) * [0, 1, 0], axis=-1))
+    keep = was_below & (np.abs(out[:, 1] - top[:, 1]) > 1e-6)  # at the very top the side is undefined
+    assert (side[keep] == side_out[keep]).all()
