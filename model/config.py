@@ -118,6 +118,7 @@ class LossConfig:
     mag_gamma: float = 1.5  # exponent of L_mag
     min_shape_delta: float = 0.002  # metres: L_dir/L_mag skip bodies closer than this to neutral (ours)
     w_plain: float = 1.0  # (ours, decoder_tune only) L1 of the tuned decoder's alpha-0 output against x_plain
+    w_foot: float = 0.0  # (ours) L_foot: the output's feet do not slide while its own contacts claim the floor
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ declare -A CHANGE=(
     [film-tune-aug]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set augment.mirror_p=0.5 --set augment.ref_speed=0.1"  # the shipped recipe + mirroring, reference speed +-10 %
     [film-tune-p4-aug]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set augment.mirror_p=0.5 --set augment.ref_speed=0.1"  # + mirroring, reference speed +-10 %
     [film-tune-p4-s3]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set loss.w_style=3.0"  # style guidance (classifier A) x3
+    [film-tune-p4-foot]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set loss.w_foot=1.0"  # + L_foot: feet do not slide while the output claims contact
     [film-tune-p4-s3c2]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set loss.w_style=3.0 --set loss.w_content=2.0"  # + content guidance x2
 )
 

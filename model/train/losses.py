@@ -16,6 +16,9 @@ time average; l_n, l_t (B, 21) the bone lengths of the neutral and the target bo
     d_hat   = mean_t len(x_hat) - l_n,   d = l_t - l_n                          (bone-length space)
     L_dir   = 1 - cos(d_hat, d)                                                 (w = 0.5)
     L_mag   = | |d_hat| / |d| - 1 | ** gamma                                    (w = 0.25, gamma = 1.5)
+    L_foot  = sum_{t,f} c_{t,f} |v_xz(x_hat)_{t,f}| / sum_{t,f} c_{t,f}        (m/s; w = 0: ours, off by default)
+              c = the output's own decoded foot contacts (detached, clipped to [0, 1]), f = left/right ankle
+              and toe, v_xz the horizontal speed of that joint of recover_from_ric(raw(x_hat)) at 20 fps
 
 L_dir and L_mag (the "neutral-to-target direction" terms) are computed only for bodies with
 |d| > ``min_shape_delta`` (2 mm): for a body at the neutral shape the direction is undefined. The
@@ -122,6 +125,22 @@ def bone_lengths(joints: Tensor) -> Tensor:
 def feature_bone_lengths(x_raw: Tensor) -> Tensor:
     """De-normalised features (B, T, 263) -> bone lengths (B, T, 21) of the recovered joints (metres)."""
     return bone_lengths(recover_from_ric(x_raw.float()))
+
+
+FOOT_JOINTS = (7, 10, 8, 11)  # left ankle, left toe, right ankle, right toe: the contact channels' order
+FPS = 20.0  # feature rows per second
+
+
+def foot_slide(joints: Tensor, contacts: Tensor) -> Tensor:
+    """L_foot per sample: global joints (B, T, 22, 3) metres and decoded contacts (B, T, 4) -> (B,) the mean
+    horizontal speed (m/s) of each foot joint over the frames its contact claims, weighted by the claim.
+
+    The contacts are detached, so the term moves the feet, never the claims; a sample claiming no
+    contact costs 0."""
+    feet = joints[:, :, list(FOOT_JOINTS)][..., [0, 2]]  # (B, T, 4, 2)
+    v = (feet[:, 1:] - feet[:, :-1]).norm(dim=-1) * FPS  # (B, T-1, 4)
+    w = contacts[:, :-1].detach().clamp(0.0, 1.0)  # (B, T-1, 4)
+    return (w * v).sum(dim=(1, 2)) / w.sum(dim=(1, 2)).clamp_min(1.0)
 
 
 def bone_loss(lengths: Tensor, target: Tensor) -> Tensor:

@@ -25,6 +25,7 @@ from morphostyle.model.config import OptimConfig
 from morphostyle.model.nets.generator import MorphoStyle, freeze
 from morphostyle.model.train import losses as L
 from morphostyle.model.train.optim import build_optimizer, clip_gradients, set_lr
+from morphostyle.motion.features import recover_from_ric
 from morphostyle.motion.skeleton import BONE_LENGTHS
 
 
@@ -112,7 +113,9 @@ class StyleTrainer:
         terms["content_ce"] = L.classifier_ce(content_logits, batch.content_label)
         terms["style_ce"] = L.classifier_ce(style_logits, batch.style_label, ~sc.dropped)
 
-        lengths = L.feature_bone_lengths(m.backbone.denormalize(x_hat))  # (B, T, 21)
+        raw = m.backbone.denormalize(x_hat).float()  # (B, T, 263)
+        joints = recover_from_ric(raw)  # (B, T, 22, 3)
+        lengths = L.bone_lengths(joints)  # (B, T, 21)
         terms["bone"] = L.bone_loss(lengths, batch.bone_target.float()).mean()
         neutral = batch.bone_neutral
         if neutral is None:
@@ -131,6 +134,9 @@ class StyleTrainer:
                 x_rec = m.decode(m.encode_content(batch.x_c), batch.beta)  # (B, T, 263)
             terms["plain"] = L.masked_mean(L.l1_per_sample(x_rec.float(), batch.x_plain), None)
             total = total + lc.w_plain * terms["plain"]
+        if lc.w_foot > 0:  # off by default: the total is then what it was before the term existed
+            terms["foot"] = L.foot_slide(joints, raw[..., -4:]).mean()
+            total = total + lc.w_foot * terms["foot"]
         terms["gate_mean"] = gate.detach().float().mean()
         terms["w_style"] = torch.tensor(w_style)
         return total, terms

@@ -104,3 +104,22 @@ def test_style_ramp_and_schedule():
     assert abs(warmup_cosine(1000, 50, 1000, o.lr, o.lr_min) - o.lr_min) < 1e-15
     mid = warmup_cosine(525, 50, 1000, o.lr, o.lr_min)
     assert abs(mid - (o.lr + o.lr_min) / 2) < 1e-12
+
+
+def test_foot_slide_is_the_claimed_feet_speed_and_moves_only_the_feet() -> None:
+    """L_foot: 0 for feet that stay put while claimed, the sliding speed (m/s) for a foot that slides while
+    claimed, 0 when nothing is claimed; its gradient reaches the joints, never the (detached) contacts."""
+    T = 11
+    joints = torch.zeros(2, T, 22, 3)
+    joints[1, :, 10, 0] = torch.arange(T) * 0.01  # sample 1: the left toe slides 1 cm per frame = 0.2 m/s along x
+    contacts = torch.zeros(2, T, 4)
+    contacts[:, :, 1] = 1.0  # both samples claim the left toe on the floor throughout
+    loss = L.foot_slide(joints, contacts)
+    assert float(loss[0]) == 0.0
+    assert abs(float(loss[1]) - 0.2) < 1e-5
+    assert float(L.foot_slide(joints, torch.zeros(2, T, 4))[1]) == 0.0  # no claim, no cost
+    j = joints.clone().requires_grad_(True)
+    c = contacts.clone().requires_grad_(True)
+    L.foot_slide(j, c).sum().backward()
+    assert c.grad is None or float(c.grad.abs().sum()) == 0.0
+    assert float(j.grad[1, :, 10].abs().sum()) > 0 and float(j.grad[:, :, 0].abs().sum()) == 0.0
