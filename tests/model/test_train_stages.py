@@ -248,3 +248,25 @@ def test_style_pairs_augmentations_keep_the_style(tiny_data):
     mirrored_labels = set(data.mirror_content[data.content >= 0].tolist())
     assert set(b["content_label"][b["content_label"] >= 0].tolist()) <= mirrored_labels
     assert b["x_c"].shape == (8, L, 263)
+
+
+def test_foot_term_joins_the_total_only_when_weighted(tiny_data, weights_dir):
+    """loss.w_foot = 0 (the default): no foot term, the total as before; > 0: the total grows by exactly
+    w_foot x the logged term, on the same batch."""
+    from dataclasses import replace
+
+    from morphostyle.model.train.data import step_rng
+    from morphostyle.model.train.style import to_batch
+    from morphostyle.model.train.style_step import StyleTrainer
+
+    pairs, emb, model, clf_a, content = style_setup(tiny_data, weights_dir)
+    batch = to_batch(pairs.sample(step_rng(0, 0), 8, 32), emb, torch.device("cpu"))
+    trainer = StyleTrainer(model, clf_a, content, total_steps=4)
+    g = torch.Generator().manual_seed(0)
+    total0, terms0 = trainer.loss_terms(batch, 1.0, g)
+    assert "foot" not in terms0
+    model.cfg = replace(model.cfg, loss=replace(model.cfg.loss, w_foot=2.0))
+    trainer.cfg = model.cfg
+    total1, terms1 = trainer.loss_terms(batch, 1.0, torch.Generator().manual_seed(0))
+    assert float(terms1["foot"]) > 0
+    assert abs(float(total1 - total0) - 2.0 * float(terms1["foot"])) < 1e-4
