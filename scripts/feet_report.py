@@ -1,8 +1,9 @@
 """Feet, floor, root and rest-pose measures of the shipped model's output on real clips, offline and streamed.
 
     python scripts/feet_report.py [--cache DIR] [--clips 3] [--out docs/feet.json] [--quick] [--weights DIR]
+        [--split test|val|train]
 
-Clips: the Bandai test split's walks and runs (every walk/run content), the CMU clips (another rig,
+Clips: the Bandai test split's (``--split``) walks and runs (every walk/run content), the CMU clips (another rig,
 other performers), and for stillness the Bandai test takes whose root barely moves (raise-up and
 wave contents). Bodies neutral, child, tall; every style preset at the default alpha. Each preset
 x body gets ``--clips`` walk/run clips (rotating through the list, so every clip is used) and one
@@ -139,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="docs/feet.json")
     ap.add_argument("--quick", action="store_true", help="two presets, one body (a smoke run)")
     ap.add_argument("--weights", default=None, help="a checkpoint folder or shipped variant (default: the shipped)")
+    ap.add_argument("--split", default="test", choices=("train", "val", "test"),
+                    help="the Bandai clips' split (default test; choose between models on val)")
     args = ap.parse_args(argv)
     import torch
 
@@ -146,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     cache = ClipCache(Path(args.cache))
-    test = cache.split("test")
+    test = cache.split(args.split)
     gait = [c for c in test if c["dataset"].startswith("bandai") and c["content"].split("-")[0] in ("walk", "run")]
     cmu = [c for c in cache.clips if c["dataset"] == "cmu"]
     still = [c for c in test if c["dataset"].startswith("bandai") and c["content"].startswith(("raise-up", "wave"))]
