@@ -5,7 +5,8 @@ default), gathered in ``ModelConfig``. ``PAPER`` holds the sizes stated in Secti
 supplementary S1 of the paper (width 512, T' = T/4, FSQ (8, 5, 5, 5) = 1,000 codes, phi(beta) 32-dim,
 256-dim style code, K = 8 routed joints, rank-16 offset, gate 768-256-128-1, the loss weights and
 the AdamW schedule); ``SMALL`` is the same architecture made narrower so that each stage trains to a
-useful quality in well under an hour on two CPU cores, and is the shipped default. Configs
+useful quality in well under an hour on two CPU cores, with a wider FSQ code (8 dimensions), and is the
+shipped default. Configs
 serialise to plain dicts (``to_dict``) and back (``from_dict``, which refuses unknown keys with a
 ``ConfigError`` naming the offending path); ``get_config(name)`` looks one up by name. Values
 that the paper does not state are marked "(ours)" in the comments.
@@ -27,7 +28,7 @@ INJECTIONS = ("mpsm", "concat", "adain")  # how the style code enters the conten
 
 @dataclass(frozen=True)
 class FSQConfig:
-    levels: tuple[int, ...] = (8, 5, 5, 5)  # per-dimension quantisation levels; prod = 1000 codes
+    levels: tuple[int, ...] = (8, 5, 5, 5)  # per-dimension quantisation levels; prod = 1000 codes (the paper's)
     eps: float = 1e-3  # bound slack of Mentzer et al.'s tanh bounding
 
 
@@ -332,7 +333,9 @@ PAPER = ModelConfig()
 
 SMALL = ModelConfig(
     name="small",
-    backbone=BackboneConfig(width=128),
+    # 8 FSQ dimensions instead of the paper's 4 (ours, measured: the plain reconstruction keeps the performer's
+    # style and is 12 mm closer, docs/model.md; FSQ learns no codebook, so the width costs nothing at run time)
+    backbone=BackboneConfig(width=128, fsq=FSQConfig(levels=(8, 8, 8, 8, 5, 5, 5, 5))),
     style_encoder=StyleEncoderConfig(channels=(32, 64, 128), mlp_hidden=128, style_dim=128),
     routing=RoutingConfig(hidden=64, joint_dim=64),
     fusion=FusionConfig(hidden=128),

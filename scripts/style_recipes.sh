@@ -21,10 +21,11 @@ declare -A CHANGE=(
 
 
 # Backbone variants (scripts/backbone_experiments.sh): what each adds to the shipped `small` backbone run
-# (2,400 steps, lr 6e-4). The FSQ bottleneck of `small` is 4 dims (8,5,5,5) per 4 frames; the variants
-# widen it (no codebook is learnt, so a wider FSQ costs nothing at run time).
+# (2,400 steps, lr 6e-4). The FSQ bottleneck of the first `small` backbone was 4 dims (8,5,5,5) per 4 frames; the
+# variants widen it (no codebook is learnt, so a wider FSQ costs nothing at run time); `small` has 8 since 12-21.
 declare -A BB_CHANGE=(
-    [bb-base]=""                                                         # the shipped backbone recipe
+    [bb-base]=""                                                         # the small config as it is (8 FSQ dims since 12-21)
+    [bb-fsq4]="--set backbone.fsq.levels=[8,5,5,5]"                      # the first backbone's (the paper's) 4 FSQ dims
     [bb-fsq6]="--set backbone.fsq.levels=[8,8,8,5,5,5]"                  # 6 FSQ dims
     [bb-fsq8]="--set backbone.fsq.levels=[8,8,8,8,5,5,5,5]"              # 8 FSQ dims
     [bb-fsq8-long]="--set backbone.fsq.levels=[8,8,8,8,5,5,5,5]"         # the same, run with STEPS=4800

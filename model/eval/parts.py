@@ -5,7 +5,7 @@
 ``<out>/report.json`` (parts already there from an earlier run are kept):
 
 * ``backbone``: reconstruction MPJPE (mm, root-relative and global), bone-length error against the
-  target body (cm), codebook perplexity and fraction of the 1,000 codes used, on the first 196 rows
+  target body (cm), codebook perplexity and fraction of the FSQ codes used, on the first 196 rows
   of every clip of the split on every pool body (shorter clips edge-padded, padded rows not counted);
   when the style branch has its own decoder (``mpsm.decoder_tune``), the same through it
   (``tuned_decoder``: the model's plain reconstruction);

@@ -12,7 +12,7 @@ on normalised features, ``ric`` the root-relative joint-position channels (T2M-G
 ``J`` the global joints in metres recovered from the de-normalised features (``recover_from_ric``,
 differentiable). ``evaluate_backbone`` gives the issue's test numbers on 196-row windows:
 MPJPE (mm) root-relative and global, the bone-length error against the target body (cm), the
-codebook perplexity and the fraction of the 1,000 codes used.
+codebook perplexity and the fraction of the FSQ codes (prod(levels)) used.
 """
 
 from __future__ import annotations

@@ -52,8 +52,9 @@ def test_paper_sizes():
     lc = PAPER.loss
     assert (lc.w_rec_code, lc.w_supcon, lc.supcon_tau, lc.w_content, lc.w_style) == (0.5, 0.15, 0.1, 0.05, 0.05)
     assert (lc.w_dir, lc.w_mag, lc.mag_gamma, lc.style_ramp_epochs) == (0.5, 0.25, 1.5, 3.0)
-    # small: same architecture, narrower
-    assert SMALL.backbone.fsq.levels == b.fsq.levels and SMALL.backbone.down_t == b.down_t
+    # small: same architecture, narrower, and a wider FSQ code (ours: 8 dims, the paper's 4 levels kept in each)
+    assert SMALL.backbone.down_t == b.down_t and b.fsq.levels == (8, 5, 5, 5)
+    assert SMALL.backbone.fsq.levels == (8, 8, 8, 8, 5, 5, 5, 5)
     assert SMALL.backbone.width < b.width
 
 

@@ -4,6 +4,7 @@ seeded determinism and the causal padding variant."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import pytest
@@ -59,7 +60,7 @@ def test_shapes_and_dtypes(name, small):
     assert x_hat.shape == (b, t, 263) and x_hat.dtype == torch.float32
     assert c_prime.shape == (b, t // 4, w) and gate.shape == (b, t // 4, 1)
     assert bool((gate > 0).all() and (gate < 1).all())
-    assert idx.shape == (b, t // 4) and idx.dtype == torch.int64 and int(idx.max()) < 1000
+    assert idx.shape == (b, t // 4) and idx.dtype == torch.int64 and int(idx.max()) < math.prod(cfg.backbone.fsq.levels)
     assert plain.shape == (b, t, 263)
     # decoder input is [code; phi(beta)]: W + 32 channels (544 for the paper configuration)
     assert model.backbone.decoder.net[0].in_channels == w + 32
