@@ -1,0 +1,87 @@
+"""Stream mode against chunk mode on real clips (issue "Live": the stream-mode output within 5 cm of chunk mode's).
+
+    python scripts/stream_vs_chunk.py [--weights DIR ...] [--clips 6] [--split test] [--json OUT]
+
+For each model (the shipped weights unless ``--weights`` names folders or shipped variants): Bandai walks and
+runs of the split (``--clips`` of them, spread over the list), each stylised with a rotating style preset on a
+rotating body (neutral, child, tall) at alpha 0 and at the model's default, offline (``Stylizer.stylize``,
+which is exactly a chunk-mode stream of the clip) and through one in-process stream-mode pipeline of the
+worker (``scripts/feet_report.stream_clip``: 3-frame windows of positions) at each (hop, lookahead). Reported:
+the mean joint distance of the two outputs after subtracting each frame's root (root-aligned; the root paths
+differ by construction: each stream window integrates its own root velocities), in cm, mean over the clips.
+``morphostyle bench`` measures the same on its synthetic walk. Prints a Markdown table; ``--json`` writes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from feet_report import BODIES, stream_clip  # noqa: E402
+
+from morphostyle.model.infer.stylizer import Stylizer  # noqa: E402
+from morphostyle.paths import cache_dir  # noqa: E402
+
+COMBOS = ((4, 0), (4, 2), (10, 0), (10, 10))
+
+
+def root_aligned_cm(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean joint distance (cm) of two (T, 22, 3) outputs with each frame's root subtracted."""
+    k = min(len(a), len(b))
+    return float(100 * np.linalg.norm((a[:k] - a[:k, :1]) - (b[:k] - b[:k, :1]), axis=-1).mean())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--weights", nargs="*", default=[None], help="checkpoint folders or variants (default: shipped)")
+    ap.add_argument("--clips", type=int, default=6, help="walk/run clips")
+    ap.add_argument("--split", default="test", choices=("train", "val", "test"))
+    ap.add_argument("--cache", default=str(cache_dir("clips")))
+    ap.add_argument("--json", default=None, help="also write the rows here")
+    args = ap.parse_args(argv)
+    import torch
+
+    from morphostyle.motion.data.dataset import ClipCache
+
+    torch.set_num_threads(1)
+    cache = ClipCache(Path(args.cache))
+    gait = [c for c in cache.split(args.split)
+            if c["dataset"].startswith("bandai") and c["content"].split("-")[0] in ("walk", "run")]
+    if not gait:
+        print(f"no Bandai walk or run clips in the {args.split} split of {args.cache}", file=sys.stderr)
+        return 2
+    picks = gait[:: max(1, len(gait) // args.clips)][: args.clips]
+    rows = []
+    for w in args.weights:
+        st = Stylizer.load(w) if w else Stylizer.load()
+        presets = sorted(st.presets)
+        for alpha in (0.0, st.default_alpha):
+            dist = {c: [] for c in COMBOS}
+            for i, clip in enumerate(picks):
+                pos = cache.load(clip["clip_id"])["joints"].astype(np.float64)  # (T, 22, 3) at 20 fps
+                style, body = presets[(3 * i) % len(presets)], BODIES[i % len(BODIES)]
+                off = st.stylize(pos, style, body, alpha).joints
+                for hop, look in COMBOS:
+                    s = stream_clip(st, pos, style, body, alpha, hop=hop, look=look)["positions"]
+                    dist[(hop, look)].append(root_aligned_cm(s, off))
+            for (hop, look), d in dist.items():
+                rows.append({"weights": w or "shipped", "alpha": alpha, "hop": hop, "lookahead": look,
+                             "clips": len(d), "root_aligned_cm_mean": round(float(np.mean(d)), 2),
+                             "root_aligned_cm_max": round(float(np.max(d)), 2)})
+    print("| weights | alpha | hop / lookahead | root-aligned distance to chunk mode: mean / max over clips |")
+    print("| --- | --- | --- | --- |")
+    for r in rows:
+        print(f"| {r['weights']} | {r['alpha']:g} | {r['hop']} / {r['lookahead']} | "
+              f"{r['root_aligned_cm_mean']:.1f} / {r['root_aligned_cm_max']:.1f} cm ({r['clips']} clips) |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
