@@ -31,12 +31,13 @@ import argparse
 import json
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from morphostyle.model.infer.stylizer import Stylizer
-from morphostyle.model.infer.windows import FinishConfig, performer_frame, reference_root
+from morphostyle.model.infer.windows import CONTACT_SOURCES, FinishConfig, performer_frame, reference_root
 from morphostyle.motion.features import extract_features
 from morphostyle.motion.footlock import toe_skate
 from morphostyle.motion.kinematics import forward_kinematics
@@ -49,7 +50,7 @@ END = 0.05  # metres: the BVH writer's End Site length
 
 
 def stream_clip(st: Stylizer, pos: np.ndarray, style: str, body: str, alpha: float, hop: int = 10,
-                look: int = 10) -> dict[str, np.ndarray]:
+                look: int = 10, finish: FinishConfig | None = None) -> dict[str, np.ndarray]:
     """A clip of canonical positions (T, 22, 3) at 20 fps through one in-process stream-mode pipeline."""
     from morphostyle.protocol.messages import Source, Style, Target, Window
     from morphostyle.runtime.banks import BodyBank, StyleBank
@@ -60,7 +61,7 @@ def stream_clip(st: Stylizer, pos: np.ndarray, style: str, body: str, alpha: flo
     ref = styles.resolve(Style(kind="preset", name=style))
     bid, b = bodies.resolve(Target(kind="preset", name=body))
     pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, Params(ref, bid, b, alpha),
-                          mode="stream", hop=hop, lookahead=look, finish=FinishConfig(root="source"))
+                          mode="stream", hop=hop, lookahead=look, finish=finish or FinishConfig(root="source"))
     blocks = []
 
     def run(jobs):
@@ -142,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default=None, help="a checkpoint folder or shipped variant (default: the shipped)")
     ap.add_argument("--split", default="test", choices=("train", "val", "test"),
                     help="the Bandai clips' split (default test; choose between models on val)")
+    ap.add_argument("--contacts", default=None, choices=CONTACT_SOURCES,
+                    help="which contacts the foot locker reads (default: the finishing default, FinishConfig)")
     args = ap.parse_args(argv)
     import torch
 
@@ -154,6 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     cmu = [c for c in cache.clips if c["dataset"] == "cmu"]
     still = [c for c in test if c["dataset"].startswith("bandai") and c["content"].startswith(("raise-up", "wave"))]
     st = Stylizer.load(args.weights) if args.weights else Stylizer.load()
+    fin = FinishConfig(root="source")
+    if args.contacts:
+        fin = replace(fin, contacts=args.contacts)
+        st.config = replace(st.config, finish=replace(st.config.finish, contacts=args.contacts))
     presets = sorted(st.presets)[: 2 if args.quick else None]
     bodies = BODIES[:1] if args.quick else BODIES
     rows: list[dict] = []
@@ -171,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append({"mode": "offline", "kind": kind, "clip": clip["clip_id"], "style": style, "body": body,
                              **measure(pos, off.joints, off.rotations, off.rest.offsets, bones, contact,
                                      st.body(body).skeleton)})
-                s = stream_clip(st, pos, style, body, st.default_alpha)
+                s = stream_clip(st, pos, style, body, st.default_alpha, finish=fin)
                 fk_rest = off.rest  # the same body; stream rotations are on its own fitted rest
                 rows.append({"mode": "stream", "kind": kind, "clip": clip["clip_id"], "style": style, "body": body,
                              **measure(pos, s["positions"], s["rotations"], fk_rest.offsets, bones, contact,
@@ -182,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         pos = cache.load(clip["clip_id"])["joints"].astype(np.float64)
         for mode in ("offline", "stream"):
             out = (st.stylize(pos, presets[0], "neutral", None).joints if mode == "offline"
-                   else stream_clip(st, pos, presets[0], "neutral", st.default_alpha)["positions"])
+                   else stream_clip(st, pos, presets[0], "neutral", st.default_alpha, finish=fin)["positions"])
             stills.append({"mode": mode, "clip": clip["clip_id"], "accel_in": accel(pos), "accel_out": accel(out)})
     rest = rest_pose_check(st, cache.load(gait[0]["clip_id"])["joints"].astype(np.float64))
     summary = {}

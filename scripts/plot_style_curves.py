@@ -59,25 +59,28 @@ def main(argv: list[str] | None = None) -> int:
     data.update({r.name.removeprefix("exp-"): curves(r) for r in args.runs})
     if args.store:
         args.store.write_text(json.dumps(data, indent=1) + "\n")
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 5.6))
+    palette = plt.get_cmap("tab20")
     for i, (name, c) in enumerate(data.items()):
         steps = [r["step"] for r in c["rows"]]
-        color = f"C{i % 10}"  # one colour per run; solid alpha 0.5, dashed alpha 1
+        color = palette(i % 20)  # one colour per run (one legend entry); solid alpha 0.5, dashed alpha 1
         for a, ls in (("0.5", "-"), ("1", "--")):
             if any(f"sra@{a}" in r for r in c["rows"]):
                 axes[0].plot(steps, [r.get(f"sra@{a}") for r in c["rows"]], ls, marker="o", color=color,
-                             label=f"{name}, alpha {a}")
-                axes[1].plot(steps, [r.get(f"content@{a}") for r in c["rows"]], ls, marker="o",
-                             color=color, label=f"{name}, alpha {a}")
+                             label=name if a == "0.5" else None)
+                axes[1].plot(steps, [r.get(f"content@{a}") for r in c["rows"]], ls, marker="o", color=color)
         if c["acc_a"]:
-            axes[2].plot(*zip(*c["acc_a"], strict=True), marker=".", color=color, label=name)
+            axes[2].plot(*zip(*c["acc_a"], strict=True), marker=".", color=color)
     axes[0].set(title="classifier B: requested style (val, %)", xlabel="step")
     axes[1].set(title="content accuracy (val, %)", xlabel="step")
     axes[2].set(title="classifier A on stylised val windows (%)", xlabel="step")
     for ax in axes:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    handles += [plt.Line2D([], [], color="k", ls="-"), plt.Line2D([], [], color="k", ls="--")]
+    labels += ["alpha 0.5 (solid)", "alpha 1 (dashed)"]
+    fig.legend(handles, labels, loc="lower center", ncol=7, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)
     print("| run | step | SRA-B a0.5 | content a0.5 | SRA-B a1 | content a1 |")

@@ -232,8 +232,8 @@ class FinishConfig:
     """How frames are finished beyond exact bones and IK (the same for offline and streaming)."""
 
     foot_lock: bool = True  # contact-aware foot locking and the floor (motion/footlock.py)
-    contacts: str = "input"  # "input": the content rows' contact channels (measured better: docs/feet.md);
-    # "output": the decoded rows' own
+    contacts: str = "output"  # "output": the decoded rows' own contact channels (measured better with the model
+    # shipped on 2026-12-21: docs/feet.md); "input": the content rows' (better with the earlier branches)
     root: str = "model"  # "model": the root the model's velocities integrate to; "source": follow the performer
     root_scale: str = "body"  # "body": the performer's path scaled to the avatar's legs (its own stride keeps its
     # feet planted); "none": the performer's path as it is (a small avatar then drags its feet to keep up)
