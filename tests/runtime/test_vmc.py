@@ -129,6 +129,17 @@ def test_frames_without_rest_offsets_still_rebuild_the_positions():
         assert float(np.abs(rebuild(OscBundle(dgram), HUMAN_BONES) - target).max()) < 0.01
 
 
+def chain_steps(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """Per joint (22,): the root's step plus the steps of every bone vector from the root down to that joint,
+    between two frames of positions (22, 3), metres."""
+    out = np.zeros(len(PARENTS))
+    out[0] = np.linalg.norm(p1[0] - p0[0])
+    for j in range(1, len(PARENTS)):  # parents come before their children
+        q = PARENTS[j]
+        out[j] = out[q] + np.linalg.norm((p1[j] - p1[q]) - (p0[j] - p0[q]))
+    return out
+
+
 def test_paced_bridge_sends_sixty_interpolated_bundles_a_second_from_bursty_frames(st):
     """Default (paced) bridge: a stream-mode stream sends 20 fps frames in bursts of a hop; the bridge
     sends one bundle every 1/60 s, its pose interpolated between the frames around that instant."""
@@ -189,18 +200,19 @@ def test_paced_bridge_sends_sixty_interpolated_bundles_a_second_from_bursty_fram
     assert np.percentile(np.diff(arrivals), 95) < 0.05  # no bursts (generous: a shared machine)
     assert stats["delay_s"] <= 1.5 and stats["samples"] == len(bundles)
     # each bundle is the worker's motion at its stream time: the frame itself where the time falls on
-    # one (1 cm, as unpaced), otherwise between its two frames (slerped rotations are not lerped
-    # positions: the distance to the lerp stays within the frames' own step)
+    # one (1 cm, as unpaced), otherwise between its two frames. Slerped rotations are not lerped
+    # positions: each bone of a joint's chain swings on its own arc, so a joint's distance to the lerp
+    # stays within the sum of its chain's bone-vector steps (and the root's, lerped)
     frame_t = want["frame_index"] / 20.0
     for b, t in zip(bundles, stream_t, strict=True):
         k = min(int(np.searchsorted(frame_t, t, side="right")) - 1, n_frames - 2)
         a = (t - frame_t[k]) * 20.0
-        p0, p1 = want["positions"][k], want["positions"][k + 1]
-        err = float(np.abs(rebuild(b, names) - ((1 - a) * p0 + a * p1)).max())
+        p0, p1 = want["positions"][k], want["positions"][k + 1]  # (22, 3)
+        err = np.abs(rebuild(b, names) - ((1 - a) * p0 + a * p1)).max(axis=-1)  # (22,)
         if min(a, 1 - a) < 0.01:
-            assert err < 0.01, (t, err)
+            assert float(err.max()) < 0.01, (t, float(err.max()))
         else:
-            assert err < 0.01 + float(np.abs(p1 - p0).max()), (t, err)
+            assert np.all(err < 0.01 + chain_steps(p0, p1)), (t, err, chain_steps(p0, p1))
 
 
 def test_bench_vmc_row_puts_the_paced_bridge_beside_the_naive_one(st):
