@@ -268,5 +268,6 @@ def test_foot_term_joins_the_total_only_when_weighted(tiny_data, weights_dir):
     model.cfg = replace(model.cfg, loss=replace(model.cfg.loss, w_foot=2.0))
     trainer.cfg = model.cfg
     total1, terms1 = trainer.loss_terms(batch, 1.0, torch.Generator().manual_seed(0))
-    assert float(terms1["foot"]) > 0
-    assert abs(float(total1 - total0) - 2.0 * float(terms1["foot"])) < 1e-4
+    foot = float(terms1["foot"].detach())
+    assert foot > 0
+    assert abs(float((total1 - total0).detach()) - 2.0 * foot) < 1e-4
