@@ -124,6 +124,8 @@ def knee_above_floor(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, floor
     the circle of positions they allow), the ankle does not move, and the knee stays on the side of the
     hip-ankle line it bent to. A knee already above the floor is returned unchanged."""
     hip, knee, ankle = (np.asarray(v, np.float64) for v in (hip, knee, ankle))
+    if not (knee[..., 1] < floor).any():  # the usual case, on every block: nothing to do
+        return knee
     u = _normalize(ankle - hip)  # (..., 3) the circle's axis
     c = hip + u * np.sum((knee - hip) * u, axis=-1, keepdims=True)  # (..., 3) its centre
     rv = knee - c  # (..., 3)

@@ -223,6 +223,12 @@ def precision(st, report: BenchReport, cfg: BenchConfig) -> None:
                f"{rel * 1000:.1f} mm root-aligned against fp32")
 
 
+def root_aligned_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean joint distance (m) of two outputs (T, 22, 3) over their common frames, each frame's root subtracted."""
+    k = min(len(a), len(b))
+    return float(np.linalg.norm((a[:k] - a[:k, :1]) - (b[:k] - b[:k, :1]), axis=-1).mean())
+
+
 def tradeoff(st, report: BenchReport, cfg: BenchConfig) -> None:
     secs = 6.0 if cfg.quick else 30.0
     _, ref = simulate(st, 1, secs, "chunk", True, True, 0, 0)
@@ -239,7 +245,7 @@ def tradeoff(st, report: BenchReport, cfg: BenchConfig) -> None:
         p = out["positions"]  # (T, 22, 3)
         k = min(len(p), len(base))
         err = float(np.linalg.norm(p[:k] - base[:k], axis=-1).mean())
-        rel = float(np.linalg.norm((p[:k] - p[:k, :1]) - (base[:k] - base[:k, :1]), axis=-1).mean())  # root-aligned
+        rel = root_aligned_distance(p, base)
         report.add(f"stream mode hop {hop} lookahead {look}: latency by construction", (hop + look) / 20 * 1000,
                    None, "ms", f"MPJPE vs chunk {err * 100:.1f} cm ({rel * 100:.1f} cm root-aligned), "
                                f"jitter {jitter(p) * 1e3:.2f} mm/frame^2")

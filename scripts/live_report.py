@@ -18,7 +18,7 @@ import json
 
 import numpy as np
 
-from morphostyle.runtime.bench import BenchConfig, BenchReport, _stylizer, simulate, sockets
+from morphostyle.runtime.bench import BenchConfig, BenchReport, _stylizer, root_aligned_distance, simulate, sockets
 
 COMBOS = ((4, 0), (4, 2), (10, 0), (10, 10))
 
@@ -32,7 +32,7 @@ def distances(st, seconds: float) -> list[dict]:
         p = out["positions"]
         k = min(len(p), len(base))
         err = float(np.linalg.norm(p[:k] - base[:k], axis=-1).mean())
-        rel = float(np.linalg.norm((p[:k] - p[:k, :1]) - (base[:k] - base[:k, :1]), axis=-1).mean())
+        rel = root_aligned_distance(p, base)
         jit = float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean())
         rows.append({"hop": hop, "lookahead": look, "latency_ms": (hop + look) / 20 * 1000,
                      "vs_chunk_cm": round(err * 100, 2), "vs_chunk_root_aligned_cm": round(rel * 100, 2),

@@ -26,14 +26,9 @@ from feet_report import BODIES, stream_clip  # noqa: E402
 
 from morphostyle.model.infer.stylizer import Stylizer  # noqa: E402
 from morphostyle.paths import cache_dir  # noqa: E402
+from morphostyle.runtime.bench import root_aligned_distance  # noqa: E402
 
 COMBOS = ((4, 0), (4, 2), (10, 0), (10, 10))
-
-
-def root_aligned_cm(a: np.ndarray, b: np.ndarray) -> float:
-    """Mean joint distance (cm) of two (T, 22, 3) outputs with each frame's root subtracted."""
-    k = min(len(a), len(b))
-    return float(100 * np.linalg.norm((a[:k] - a[:k, :1]) - (b[:k] - b[:k, :1]), axis=-1).mean())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
                 off = st.stylize(pos, style, body, alpha).joints
                 for hop, look in COMBOS:
                     s = stream_clip(st, pos, style, body, alpha, hop=hop, look=look)["positions"]
-                    dist[(hop, look)].append(root_aligned_cm(s, off))
+                    dist[(hop, look)].append(100 * root_aligned_distance(s, off))
             for (hop, look), d in dist.items():
                 rows.append({"weights": w or "shipped", "alpha": alpha, "hop": hop, "lookahead": look,
                              "clips": len(d), "root_aligned_cm_mean": round(float(np.mean(d)), 2),
