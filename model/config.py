@@ -120,6 +120,7 @@ class LossConfig:
     min_shape_delta: float = 0.002  # metres: L_dir/L_mag skip bodies closer than this to neutral (ours)
     w_plain: float = 1.0  # (ours, decoder_tune only) L1 of the tuned decoder's alpha-0 output against x_plain
     w_foot: float = 0.0  # (ours) L_foot: the output's feet do not slide while its own contacts claim the floor
+    w_root: float = 0.0  # (ours) L_root: the output's root velocity and yaw rate held to the target's (m/s, rad/s)
 
 
 @dataclass(frozen=True)

@@ -133,7 +133,7 @@ def _demo(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     import torch
 
-    torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+    torch.set_num_threads(1)  # one intra-op thread: 2 made a batch-1 forward 8x slower on the 2-core test machine
     stylizer, what = load_stylizer(args.untrained, args.device)
     if args.alpha is None:
         args.alpha = stylizer.default_alpha

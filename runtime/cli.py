@@ -42,7 +42,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     st = _stylizer(args)
     cfg = WorkerConfig(bind=args.bind, pub=None if args.no_pub else args.pub, max_batch=args.max_batch,
                        heartbeat_s=args.heartbeat, curve_secret=args.curve_secret, curve_allow=args.curve_allow,
-                       insecure=args.insecure, pub_hwm_frames=args.pub_hwm_frames)
+                       insecure=args.insecure, pub_hwm_frames=args.pub_hwm_frames,
+                       batch_budget_s=args.batch_budget_ms / 1000.0)
     session = None
     if args.record:
         session = SessionWriter(args.record, meta={"checkpoint": st.checkpoint_id, "device": str(st.device),
@@ -205,11 +206,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "style branch)")
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
     p.add_argument("--max-batch", type=int, default=32, help="model windows per forward pass")
+    p.add_argument("--batch-budget-ms", type=float, default=20.0,
+                   help="one batch's estimated milliseconds (model + finishing); between batches the worker reads "
+                        "its sockets, so another connection's window waits about one batch (0: no time bound)")
     p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
                    help="forward passes in fp32 (default, exact) or under bfloat16 autocast (faster on CPUs with "
                         "AVX512-BF16/AMX; outputs move by a few mm, see docs/runtime.md)")
     p.add_argument("--heartbeat", type=float, default=5.0, help="heartbeat interval declared in welcome (s)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: on the 2-core test machine 2 threads made a batch-1 forward "
+                        "8x slower; for more cores, run more workers behind `morphostyle broker`)")
     p.add_argument("--record", default=None, help="also write every message to this session file")
     p.add_argument("--curve-secret", default=None, help="CURVE: the server's .key_secret (morphostyle keys)")
     p.add_argument("--curve-allow", default=None, help="CURVE: folder of allowed client public keys")

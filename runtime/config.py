@@ -39,6 +39,10 @@ class WorkerConfig:
     foot_lock: bool = True  # contact-aware foot locking and the floor (model/infer/windows.FinishConfig)
     default_crossfade: int = 32  # output frames of a set_* crossfade when the client gives none
     max_messages_per_tick: int = 2000  # inbound messages drained before the model runs again (fairness)
+    drain_budget_s: float = 0.005  # ... and at most this long (a flood of small messages cannot hold the loop)
+    batch_budget_s: float = 0.02  # one batch's estimated seconds (model + finishing); the loop reads the
+    #                               sockets between batches, so another connection's window waits about one
+    #                               batch, not every waiting window (0: no time bound, max_batch only)
     tick_s: float = 0.002  # longest idle wait of the event loop between polls, seconds
     linger_ms: int = 1000  # socket linger at shutdown (bounded)
     sndhwm: int = 10000  # ZeroMQ send high-water mark per peer (messages)
@@ -76,3 +80,5 @@ class WorkerConfig:
             raise ConfigError("hard_max_message_bytes must be >= limits.max_message_bytes")
         if not 0 < self.probe_s <= 3600 or self.offload_threads < 1:
             raise ConfigError("probe_s must be in (0, 3600] and offload_threads >= 1")
+        if not (0 <= self.batch_budget_s <= 60 and 0 < self.drain_budget_s <= 60):
+            raise ConfigError("batch_budget_s must be in [0, 60] and drain_budget_s in (0, 60] seconds")

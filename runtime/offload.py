@@ -35,7 +35,7 @@ from morphostyle.protocol.errors import ErrorCode, ProtocolError
 from morphostyle.runtime.fairness import Overloaded
 
 SWITCH_INTERVAL_S = 0.0005  # GIL switch interval while slow work runs beside the event loop
-CHILD_NICE = 10  # the offload process runs at this lower CPU priority than the worker's streams
+CHILD_NICE = 19  # the offload process runs at this lower CPU priority than the worker's streams
 CHILD_STYLE_IDS = 4  # references the offload process keeps (its own StyleBank; the worker's keeps the ids)
 PROCESS_FRAMES = 512  # references this long (rows) or longer are encoded in the process; shorter ones in a thread
 WARM_TEXTS = ("a tall heavy man", "a proud walk")  # encoded once when the offload process starts

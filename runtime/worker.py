@@ -6,8 +6,10 @@ errors of every stream, under the stream id as topic), on 127.0.0.1 unless told 
 thread runs the event loop: drain inbound messages (at most ``max_messages_per_tick``), decode each
 with the peer limits the worker declared (``protocol.codec``, the only place bytes become messages),
 check the connection's sequence numbers, serve it (``handlers``: one per client message class), then
-run every model window that became ready across all streams in one ``Stylizer.stylize_windows`` call
-per batch and send the frames in order.
+run one batch of the model windows that became ready (round-robin over connections, as many as fit
+``batch_budget_s`` at the measured cost per window: one ``Stylizer.stylize_windows`` call) and send
+its frames in order, and go back to the sockets. A batch cannot be interrupted, so bounding it bounds
+what one connection's work adds to another's latency.
 Anything a peer gets wrong is answered with a typed ``error`` and changes nothing else; a failure
 inside one stream's computation closes that stream (``internal``, fatal) and no other. Connections
 silent for ``idle_factor * heartbeat_s`` lose their streams (``closed``, reason ``idle``). ``stop()``
@@ -50,6 +52,7 @@ from morphostyle.runtime.fairness import (
     Budgets,
     FairQueue,
     Overloaded,
+    RunCost,
     check_window_budget,
     evictable,
     stream_slot_error,
@@ -129,6 +132,7 @@ class Worker:
         self.budgets = Budgets(config.max_pending_windows, config.max_pending_windows_per_conn,
                                config.max_queue_bytes_per_conn, config.reserve_streams, config.reserved_share)
         self.batch_timer = BatchTimer()
+        self.run_cost = RunCost()  # seconds per model run, for batches of about batch_budget_s
         # text / reference / body work off the event loop, in a process pool started on first use
         self.offload = Offload(config.offload_threads, styles=self.styles, bodies=self.bodies)
         self.started = clock()
@@ -243,16 +247,21 @@ class Worker:
             self._shutdown()
 
     def _drain(self) -> None:
+        """Read and serve inbound messages: at most ``max_messages_per_tick`` and ``drain_budget_s`` (the
+        ROUTER fair-queues its peers, so a flooding peer's messages do not come first)."""
         router = self._router
-        for _ in range(self.config.max_messages_per_tick):
+        end = time.perf_counter() + self.config.drain_budget_s
+        for i in range(self.config.max_messages_per_tick):
             try:
                 frames = router.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 return
             self._on_frames(frames)
+            if i % 8 == 7 and time.perf_counter() > end:
+                return
 
     def _shutdown(self) -> None:
-        self._run_batches()  # frames whose inputs are complete are computed and sent
+        self._run_batches(all_waiting=True)  # frames whose inputs are complete are computed and sent
         for s in list(self.streams.values()):
             self._close_stream(s, "shutdown")
         self.log.info("worker_stopped", uptime_s=round(self.clock() - self.started, 3), batches=self.batches,
@@ -488,7 +497,8 @@ class Worker:
         check_window(s.pipe, msg)  # the pipeline's checks, features on a rig, a rig's joint order
         # a refused window is not consumed: the stream expects the same first_frame again
         check_window_budget(self.budgets, self.pending, conn.ident, self._queued_bytes(conn), window_bytes(msg),
-                            self.batch_timer, self.config.max_batch)
+                            self.batch_timer, self.run_cost.runs_within(self.config.batch_budget_s,
+                                                                        self.config.max_batch))
         s.counters.frames_in += msg.num_frames
         self._queue(s.pipe.feed(msg, now))
 
@@ -554,14 +564,18 @@ class Worker:
         err = dataclasses.replace(err, retry_after_ms=exc.retry_after_ms)
         self._router.send_multipart([ident, *encode(Sequencer(self.clock).stamp(err))], copy=False)
 
-    def _run_batches(self) -> None:
+    def _run_batches(self, all_waiting: bool = False) -> None:
+        """Run one batch of waiting windows (round-robin over connections, about ``batch_budget_s`` long);
+        every waiting window with ``all_waiting`` (shutdown) or without a time budget."""
+        cfg = self.config
         while self.pending:
+            limit = cfg.max_batch if all_waiting else self.run_cost.runs_within(cfg.batch_budget_s, cfg.max_batch)
             batch: list[Job] = []
             runs = 0
-            while self.pending and runs < self.config.max_batch:
+            while self.pending and runs < limit:
                 job = self.pending.peek()  # the next connection's turn (round-robin)
                 need = 1 if job.weights is None else 2
-                if batch and runs + need > self.config.max_batch:
+                if batch and runs + need > limit:
                     break
                 self.pending.popleft()
                 if job.cancelled:
@@ -569,7 +583,11 @@ class Worker:
                 batch.append(job)
                 runs += need
             if batch:
+                t = time.perf_counter()
                 self._run(batch)
+                self.run_cost.add(time.perf_counter() - t, runs)
+                if not all_waiting and cfg.batch_budget_s > 0:
+                    return  # back to the sockets: windows that arrived meanwhile join the round-robin
 
     def _run(self, batch: list[Job]) -> None:
         inputs, owners, ok = [], [], []
@@ -597,7 +615,7 @@ class Worker:
         by_job: dict[int, list[np.ndarray]] = {}
         for job, out in zip(owners, outs, strict=True):
             by_job.setdefault(id(job), []).append(out)
-        for job in ok:
+        for job in sorted(ok, key=self._backlog):  # light connections' frames first (stable: a stream's in order)
             if job.cancelled:
                 continue
             s = self.streams.get(job.pipe.stream)
@@ -612,6 +630,11 @@ class Worker:
                 continue
             if job.final:
                 self._maybe_closed(s)
+
+    def _backlog(self, job: Job) -> int:
+        """Windows still waiting for the connection of ``job``'s stream (finishing order in a batch)."""
+        s = self.streams.get(job.pipe.stream)
+        return self.pending.count(s.conn.ident) if s is not None else 0
 
     def _send_block(self, s: Stream, block: Block, start: float, end: float) -> None:
         send = self.clock()

@@ -50,10 +50,11 @@ def _run(args) -> int:
         from morphostyle.model.train.aux import train_aux as fn
     else:
         from morphostyle.model.train.style import train_style as fn
-    from morphostyle.model.train.common import close_distributed
+    from morphostyle.model.train.common import close_distributed, exit_distributed_child
 
     fn(s, resume=args.resume, model_config=cfg)  # under torchrun: one process of the run (common.Dist)
-    close_distributed()  # not after an error: the other ranks may never reach the closing barrier
+    if close_distributed():  # not after an error: the other ranks may never reach the closing barrier
+        exit_distributed_child(0)
     return 0
 
 

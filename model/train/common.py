@@ -25,8 +25,10 @@ to every rank: a shared filesystem across nodes). One process (or world size 1) 
 
 from __future__ import annotations
 
+import gc
 import json
 import os
+import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -198,11 +200,33 @@ def init_distributed(device_name: str) -> tuple[Dist, torch.device]:
     return Dist(rank, world, local), device
 
 
-def close_distributed() -> None:
-    """Leave the process group (after a stage, when one was joined), once every rank got there."""
-    if torch.distributed.is_available() and torch.distributed.is_initialized():
-        torch.distributed.barrier()
-        torch.distributed.destroy_process_group()
+def close_distributed() -> bool:
+    """Leave the process group (after a stage, when one was joined), once every rank got there.
+
+    Garbage is collected first, so DDP wrappers left in reference cycles (and the gloo process group they
+    hold) are freed while the interpreter is fully alive, not during its shutdown. True when a group was
+    left: the caller should then end the process with ``exit_distributed_child``.
+    """
+    if not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return False
+    gc.collect()
+    torch.distributed.barrier()
+    torch.distributed.destroy_process_group()
+    gc.collect()
+    return True
+
+
+def exit_distributed_child(code: int = 0) -> None:
+    """End a torchrun child at once, after flushing its output: no interpreter teardown.
+
+    A rank that returned normally was seen aborting in that teardown (SIGABRT, "terminate called without an
+    active exception", once in a CI run, torch 2.13 gloo on CPU), which torchrun reports as a failed
+    run although every step and checkpoint was written. Everything the stage writes is closed by then
+    (checkpoints and log lines are written and closed one by one).
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 # ----------------------------------------------------------------------- optimiser state

@@ -19,6 +19,8 @@ time average; l_n, l_t (B, 21) the bone lengths of the neutral and the target bo
     L_foot  = sum_{t,f} c_{t,f} |v_xz(x_hat)_{t,f}| / sum_{t,f} c_{t,f}        (m/s; w = 0: ours, off by default)
               c = the output's own decoded foot contacts (detached, clipped to [0, 1]), f = left/right ankle
               and toe, v_xz the horizontal speed of that joint of recover_from_ric(raw(x_hat)) at 20 fps
+    L_root  = mean_t |v_r(x_hat) - v_r(x*)| + |w_r(x_hat) - w_r(x*)|          (m/s + rad/s; w = 0: ours, off)
+              v_r the root's linear velocity in its heading frame, w_r its yaw rate (feature channels 1-2, 0)
 
 L_dir and L_mag (the "neutral-to-target direction" terms) are computed only for bodies with
 |d| > ``min_shape_delta`` (2 mm): for a body at the neutral shape the direction is undefined. The
@@ -141,6 +143,18 @@ def foot_slide(joints: Tensor, contacts: Tensor) -> Tensor:
     v = (feet[:, 1:] - feet[:, :-1]).norm(dim=-1) * FPS  # (B, T-1, 4)
     w = contacts[:, :-1].detach().clamp(0.0, 1.0)  # (B, T-1, 4)
     return (w * v).sum(dim=(1, 2)) / w.sum(dim=(1, 2)).clamp_min(1.0)
+
+
+def root_motion_loss(raw_hat: Tensor, raw_target: Tensor) -> Tensor:
+    """L_root per sample: de-normalised features (B, T, 263) of the output and of its target -> (B,) the mean
+    distance of the root's velocity, |v_xz(x_hat) - v_xz(x*)| in m/s plus |w(x_hat) - w(x*)| in rad/s.
+
+    HumanML3D's channels 1-2 are the root's linear velocity in its own heading frame (m per row) and
+    channel 0 its yaw rate (rad per row), so the term holds the output's travel to the target's: a
+    foot term can then not be met by slowing the whole body."""
+    dv = (raw_hat[..., 1:3] - raw_target[..., 1:3]).norm(dim=-1) * FPS  # (B, T) m/s
+    dw = (raw_hat[..., 0] - raw_target[..., 0]).abs() * FPS  # (B, T) rad/s
+    return (dv + dw).mean(dim=1)
 
 
 def bone_loss(lengths: Tensor, target: Tensor) -> Tensor:

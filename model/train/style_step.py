@@ -137,6 +137,10 @@ class StyleTrainer:
         if lc.w_foot > 0:  # off by default: the total is then what it was before the term existed
             terms["foot"] = L.foot_slide(joints, raw[..., -4:]).mean()
             total = total + lc.w_foot * terms["foot"]
+        if lc.w_root > 0 and target is not None and bool(has.any()):  # off by default, as L_foot
+            raw_target = m.backbone.denormalize(target).float()  # (B, T, 263)
+            terms["root"] = L.masked_mean(L.root_motion_loss(raw, raw_target), has)
+            total = total + lc.w_root * terms["root"]
         terms["gate_mean"] = gate.detach().float().mean()
         terms["w_style"] = torch.tensor(w_style)
         return total, terms

@@ -123,3 +123,19 @@ def test_foot_slide_is_the_claimed_feet_speed_and_moves_only_the_feet() -> None:
     L.foot_slide(j, c).sum().backward()
     assert c.grad is None or float(c.grad.abs().sum()) == 0.0
     assert float(j.grad[1, :, 10].abs().sum()) > 0 and float(j.grad[:, :, 0].abs().sum()) == 0.0
+
+
+def test_root_motion_is_the_distance_of_the_root_velocity_and_yaw_rate() -> None:
+    """L_root: 0 for the target itself; 1 cm per row of extra forward speed is 0.2 m/s; a yaw rate 0.01 rad
+    per row off is 0.2 rad/s; only the root channels (0-2) count and the gradient reaches the output only."""
+    target = torch.randn(3, 9, 263)
+    out = target.clone()
+    out[1, :, 2] += 0.01  # sample 1 walks 1 cm per row faster (z in its heading frame)
+    out[2, :, 0] -= 0.01  # sample 2 turns 0.01 rad per row less
+    out[:, :, 3:] += 5.0  # every other channel: no cost
+    loss = L.root_motion_loss(out, target)
+    assert abs(float(loss[0])) < 1e-6 and abs(float(loss[1]) - 0.2) < 1e-5 and abs(float(loss[2]) - 0.2) < 1e-5
+    o = out.clone().requires_grad_(True)
+    t = target.clone().requires_grad_(True)
+    L.root_motion_loss(o, t.detach()).sum().backward()
+    assert float(o.grad[..., :3].abs().sum()) > 0 and float(o.grad[..., 3:].abs().sum()) == 0.0

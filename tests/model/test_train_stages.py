@@ -250,9 +250,9 @@ def test_style_pairs_augmentations_keep_the_style(tiny_data):
     assert b["x_c"].shape == (8, L, 263)
 
 
-def test_foot_term_joins_the_total_only_when_weighted(tiny_data, weights_dir):
-    """loss.w_foot = 0 (the default): no foot term, the total as before; > 0: the total grows by exactly
-    w_foot x the logged term, on the same batch."""
+def test_foot_and_root_terms_join_the_total_only_when_weighted(tiny_data, weights_dir):
+    """loss.w_foot and loss.w_root = 0 (the defaults): no such term, the total as before; > 0: the total grows
+    by exactly the weight x the logged term, on the same batch."""
     from dataclasses import replace
 
     from morphostyle.model.train.data import step_rng
@@ -271,3 +271,10 @@ def test_foot_term_joins_the_total_only_when_weighted(tiny_data, weights_dir):
     foot = float(terms1["foot"].detach())
     assert foot > 0
     assert abs(float((total1 - total0).detach()) - 2.0 * foot) < 1e-4
+    assert "root" not in terms1
+    model.cfg = replace(model.cfg, loss=replace(model.cfg.loss, w_foot=0.0, w_root=3.0))  # the same for L_root
+    trainer.cfg = model.cfg
+    total2, terms2 = trainer.loss_terms(batch, 1.0, torch.Generator().manual_seed(0))
+    root = float(terms2["root"].detach())
+    assert root > 0 and "foot" not in terms2
+    assert abs(float((total2 - total0).detach()) - 3.0 * root) < 1e-4

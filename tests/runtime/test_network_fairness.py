@@ -67,6 +67,39 @@ def test_a_greedy_connection_does_not_starve_a_healthy_one(st, walk):
             c.close()
 
 
+def test_a_window_arriving_during_another_connections_backlog_is_served_before_the_backlog_ends(st, walk):
+    """Batches are bounded in time (``batch_budget_s``) and the loop reads its sockets between them: a window
+    that arrives while another connection has a backlog of 32 model windows running is sent before the
+    backlog's last frames (worker send times, ``timings["send"]``). With ``batch_budget_s`` 0 the worker
+    ran every waiting window before it read again, so the late window came after the whole backlog."""
+    source = np.resize(walk, (360, 22, 3))  # chunk mode: 360 frames = 2 model windows per stream
+    for budget, late_first in ((0.02, True), (0.0, False)):
+        with start(st, batch_budget_s=budget) as w:
+            greedy, late = Client(w.endpoint), Client(w.endpoint)
+            sids = [f"g{i}" for i in range(16)]
+            for sid in sids:
+                greedy.open_stream(sid, fps=20.0)
+            late.open_stream("late", fps=20.0, mode="stream", hop=4, lookahead=0)
+            for sid in sids:
+                greedy.send_window(sid, positions=source)
+            sends = []
+            while not sends:  # the backlog is running
+                msg = greedy.recv(60)
+                assert msg is not None
+                if isinstance(msg, m.Frames):
+                    sends.append(msg.timings["send"])
+            late.send_window("late", positions=walk[:20])
+            got = late.recv(60)
+            assert isinstance(got, m.Frames) and got.stream == "late", got
+            while (msg := greedy.recv(3.0)) is not None:  # the rest of the backlog (no close: no final windows)
+                if isinstance(msg, m.Frames):
+                    sends.append(msg.timings["send"])
+            assert len(sends) >= len(sids)
+            assert (got.timings["send"] < max(sends)) == late_first, (budget, got.timings["send"], sorted(sends))
+            for c in (greedy, late):
+                c.close()
+
+
 def test_stream_slots_are_reserved_for_newcomers(st):
     with start(st) as w:
         hogs = [Client(w.endpoint) for _ in range(4)]
@@ -135,3 +168,27 @@ def test_numbers_outside_their_range_are_refused(st, walk, kw):
             c.send_window("ok", positions=walk[i : i + 20])
         c.close_stream("ok")
         assert sum(len(f.frame_index) for f in c.frames("ok", timeout=60)) == 200
+
+
+def test_run_cost_keeps_batches_near_the_budget():
+    from morphostyle.runtime.fairness import RunCost
+
+    cost = RunCost(initial_s=0.01, weight=0.5)
+    assert cost.runs_within(0.04, 32) == 4 and cost.runs_within(0.0, 32) == 32  # 0: no time bound
+    assert cost.runs_within(0.001, 32) == 1  # at least one run, however slow
+    cost.add(0.2, 4)  # 50 ms a run measured: the estimate moves halfway
+    assert abs(cost.per_run_s - 0.03) < 1e-12 and cost.runs_within(0.04, 32) == 1
+    for _ in range(40):
+        cost.add(0.008, 8)  # 1 ms a run
+    assert cost.runs_within(0.04, 32) == 32 and cost.runs_within(0.02, 32) in (19, 20)
+    cost.add(float("nan"), 3)
+    cost.add(1.0, 0)  # ignored
+    assert cost.runs_within(0.02, 32) in (19, 20)
+
+
+def test_budgets_out_of_range_are_config_errors():
+    from morphostyle.errors import ConfigError
+
+    for bad in ({"batch_budget_s": -0.01}, {"batch_budget_s": 1e9}, {"drain_budget_s": 0.0}):
+        with pytest.raises(ConfigError):
+            WorkerConfig(**bad)
