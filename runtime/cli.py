@@ -207,8 +207,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
     p.add_argument("--max-batch", type=int, default=32, help="model windows per forward pass")
     p.add_argument("--batch-budget-ms", type=float, default=20.0,
-                   help="one batch's estimated milliseconds (model + finishing); between batches the worker reads "
-                        "its sockets, so another connection's window waits about one batch (0: no time bound)")
+                   help="while a stream-mode (live) stream is open: one batch's estimated milliseconds (model + "
+                        "finishing); the worker reads its sockets between batches, so a live window waits about one "
+                        "batch (0: no time bound; with only chunk streams open a batch is --max-batch windows)")
     p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
                    help="forward passes in fp32 (default, exact) or under bfloat16 autocast (faster on CPUs with "
                         "AVX512-BF16/AMX; outputs move by a few mm, see docs/runtime.md)")

@@ -40,9 +40,9 @@ class WorkerConfig:
     default_crossfade: int = 32  # output frames of a set_* crossfade when the client gives none
     max_messages_per_tick: int = 2000  # inbound messages drained before the model runs again (fairness)
     drain_budget_s: float = 0.005  # ... and at most this long (a flood of small messages cannot hold the loop)
-    batch_budget_s: float = 0.02  # one batch's estimated seconds (model + finishing); the loop reads the
-    #                               sockets between batches, so another connection's window waits about one
-    #                               batch, not every waiting window (0: no time bound, max_batch only)
+    batch_budget_s: float = 0.02  # while a stream-mode stream is open: one batch's estimated seconds (model +
+    #                               finishing), the sockets read between batches, so a live window waits about
+    #                               one batch, not every waiting window (0, or chunk streams only: max_batch)
     tick_s: float = 0.002  # longest idle wait of the event loop between polls, seconds
     linger_ms: int = 1000  # socket linger at shutdown (bounded)
     sndhwm: int = 10000  # ZeroMQ send high-water mark per peer (messages)

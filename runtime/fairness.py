@@ -94,10 +94,11 @@ class FairQueue:
 
 class RunCost:
     """A running mean of the seconds one model run costs the event loop (its share of the forward pass plus
-    its finishing), and how many runs fit a batch's time budget.
+    its features and finishing), and how many runs fit a batch's time budget.
 
     A batch cannot be interrupted, so its length is what a window of another connection arriving meanwhile
-    waits: ``runs_within(budget)`` keeps batches near ``budget`` seconds (at least one run)."""
+    waits: the worker keeps one per stream mode and fills a batch while the estimated seconds fit the budget
+    (at least one run); ``runs_within(budget)`` is that count for runs of one kind."""
 
     def __init__(self, initial_s: float = 0.01, weight: float = 0.2) -> None:
         self.per_run_s = initial_s

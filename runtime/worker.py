@@ -6,10 +6,10 @@ errors of every stream, under the stream id as topic), on 127.0.0.1 unless told 
 thread runs the event loop: drain inbound messages (at most ``max_messages_per_tick``), decode each
 with the peer limits the worker declared (``protocol.codec``, the only place bytes become messages),
 check the connection's sequence numbers, serve it (``handlers``: one per client message class), then
-run one batch of the model windows that became ready (round-robin over connections, as many as fit
-``batch_budget_s`` at the measured cost per window: one ``Stylizer.stylize_windows`` call) and send
-its frames in order, and go back to the sockets. A batch cannot be interrupted, so bounding it bounds
-what one connection's work adds to another's latency.
+run one batch of the model windows that became ready (round-robin over connections; while a
+stream-mode stream is open, as many as fit ``batch_budget_s`` at the measured cost per window; one
+``Stylizer.stylize_windows`` call), send its frames, and go back to the sockets. A batch cannot be
+interrupted, so bounding it bounds what one connection's work adds to a live stream's latency.
 Anything a peer gets wrong is answered with a typed ``error`` and changes nothing else; a failure
 inside one stream's computation closes that stream (``internal``, fatal) and no other. Connections
 silent for ``idle_factor * heartbeat_s`` lose their streams (``closed``, reason ``idle``). ``stop()``
@@ -132,7 +132,9 @@ class Worker:
         self.budgets = Budgets(config.max_pending_windows, config.max_pending_windows_per_conn,
                                config.max_queue_bytes_per_conn, config.reserve_streams, config.reserved_share)
         self.batch_timer = BatchTimer()
-        self.run_cost = RunCost()  # seconds per model run, for batches of about batch_budget_s
+        # seconds per model run by stream mode (a chunk window finishes 164 frames, a live one a hop), for
+        # batches of about batch_budget_s
+        self.run_cost = {"chunk": RunCost(0.03), "stream": RunCost(0.01)}
         # text / reference / body work off the event loop, in a process pool started on first use
         self.offload = Offload(config.offload_threads, styles=self.styles, bodies=self.bodies)
         self.started = clock()
@@ -497,8 +499,7 @@ class Worker:
         check_window(s.pipe, msg)  # the pipeline's checks, features on a rig, a rig's joint order
         # a refused window is not consumed: the stream expects the same first_frame again
         check_window_budget(self.budgets, self.pending, conn.ident, self._queued_bytes(conn), window_bytes(msg),
-                            self.batch_timer, self.run_cost.runs_within(self.config.batch_budget_s,
-                                                                        self.config.max_batch))
+                            self.batch_timer, max(1, round(self.windows_run / max(self.batches, 1))))
         s.counters.frames_in += msg.num_frames
         self._queue(s.pipe.feed(msg, now))
 
@@ -565,29 +566,42 @@ class Worker:
         self._router.send_multipart([ident, *encode(Sequencer(self.clock).stamp(err))], copy=False)
 
     def _run_batches(self, all_waiting: bool = False) -> None:
-        """Run one batch of waiting windows (round-robin over connections, about ``batch_budget_s`` long);
-        every waiting window with ``all_waiting`` (shutdown) or without a time budget."""
+        """Run one batch of waiting windows (round-robin over connections; about ``batch_budget_s`` long while
+        a stream-mode stream is open, else up to ``max_batch``); every waiting window with ``all_waiting``."""
         cfg = self.config
+        budget = cfg.batch_budget_s if self._live_streams() else 0.0  # chunk streams only: whole batches
         while self.pending:
-            limit = cfg.max_batch if all_waiting else self.run_cost.runs_within(cfg.batch_budget_s, cfg.max_batch)
             batch: list[Job] = []
-            runs = 0
-            while self.pending and runs < limit:
+            runs, cost = 0, 0.0
+            while self.pending and runs < cfg.max_batch:
                 job = self.pending.peek()  # the next connection's turn (round-robin)
                 need = 1 if job.weights is None else 2
-                if batch and runs + need > limit:
+                est = need * self.run_cost[job.pipe.mode].per_run_s
+                if batch and (runs + need > cfg.max_batch or (not all_waiting and 0 < budget < cost + est)):
                     break
                 self.pending.popleft()
                 if job.cancelled:
                     continue
                 batch.append(job)
                 runs += need
+                cost += est
             if batch:
                 t = time.perf_counter()
                 self._run(batch)
-                self.run_cost.add(time.perf_counter() - t, runs)
-                if not all_waiting and cfg.batch_budget_s > 0:
+                self._charge(batch, time.perf_counter() - t)
+                if not all_waiting:
                     return  # back to the sockets: windows that arrived meanwhile join the round-robin
+
+    def _charge(self, batch: list[Job], seconds: float) -> None:
+        """Update the per-mode cost estimates from one batch's seconds, shared by the modes' estimated parts."""
+        runs = {"chunk": 0, "stream": 0}
+        for job in batch:
+            runs[job.pipe.mode] += 1 if job.weights is None else 2
+        est = {k: n * self.run_cost[k].per_run_s for k, n in runs.items()}
+        total = sum(est.values()) or 1.0
+        for k, n in runs.items():
+            if n:
+                self.run_cost[k].add(seconds * est[k] / total, n)
 
     def _run(self, batch: list[Job]) -> None:
         inputs, owners, ok = [], [], []
@@ -630,6 +644,11 @@ class Worker:
                 continue
             if job.final:
                 self._maybe_closed(s)
+
+    def _live_streams(self) -> bool:
+        """Whether a stream-mode stream is open: then batches keep to ``batch_budget_s``. Chunk-mode streams
+        answer seconds after their input anyway, so with only those open a batch is ``max_batch`` windows."""
+        return any(s.pipe.mode == "stream" for s in self.streams.values())
 
     def _backlog(self, job: Job) -> int:
         """Windows still waiting for the connection of ``job``'s stream (finishing order in a batch)."""

@@ -68,36 +68,59 @@ def test_a_greedy_connection_does_not_starve_a_healthy_one(st, walk):
 
 
 def test_a_window_arriving_during_another_connections_backlog_is_served_before_the_backlog_ends(st, walk):
-    """Batches are bounded in time (``batch_budget_s``) and the loop reads its sockets between them: a window
-    that arrives while another connection has a backlog of 32 model windows running is sent before the
-    backlog's last frames (worker send times, ``timings["send"]``). With ``batch_budget_s`` 0 the worker
-    ran every waiting window before it read again, so the late window came after the whole backlog."""
+    """Batches are bounded in time (``batch_budget_s``, a live stream being open) and the loop reads its sockets
+    between them: a live window that arrives while another connection has a backlog of 32 model windows
+    running is sent before the backlog's last frames (worker send times, ``timings["send"]``). The loop before
+    ran every waiting window before it read again, and the late window came after the whole backlog (this
+    test failed so)."""
     source = np.resize(walk, (360, 22, 3))  # chunk mode: 360 frames = 2 model windows per stream
-    for budget, late_first in ((0.02, True), (0.0, False)):
-        with start(st, batch_budget_s=budget) as w:
-            greedy, late = Client(w.endpoint), Client(w.endpoint)
-            sids = [f"g{i}" for i in range(16)]
+    with start(st, batch_budget_s=0.02) as w:
+        greedy, late = Client(w.endpoint), Client(w.endpoint)
+        sids = [f"g{i}" for i in range(16)]
+        for sid in sids:
+            greedy.open_stream(sid, fps=20.0)
+        late.open_stream("late", fps=20.0, mode="stream", hop=4, lookahead=0)
+        for sid in sids:
+            greedy.send_window(sid, positions=source)
+        sends = []
+        while not sends:  # the backlog is running
+            msg = greedy.recv(60)
+            assert msg is not None
+            if isinstance(msg, m.Frames):
+                sends.append(msg.timings["send"])
+        late.send_window("late", positions=walk[:20])
+        got = late.recv(60)
+        assert isinstance(got, m.Frames) and got.stream == "late", got
+        while (msg := greedy.recv(3.0)) is not None:  # the rest of the backlog (no close: no final windows)
+            if isinstance(msg, m.Frames):
+                sends.append(msg.timings["send"])
+        assert len(sends) >= len(sids)
+        assert got.timings["send"] < max(sends), (got.timings["send"], sorted(sends))
+        for c in (greedy, late):
+            c.close()
+
+
+def test_chunk_streams_alone_are_batched_whole_and_a_live_stream_bounds_the_batches(st, walk):
+    """With only chunk-mode streams open a batch is up to max_batch windows (their answers take seconds
+    anyway, so throughput wins); once a stream-mode stream is open, batches keep to batch_budget_s."""
+    source = np.resize(walk, (360, 22, 3))  # 2 model windows per chunk stream
+    for live, few in ((False, True), (True, False)):
+        with start(st, batch_budget_s=0.001) as w:
+            c = Client(w.endpoint)
+            sids = [f"c{i}" for i in range(8)]
             for sid in sids:
-                greedy.open_stream(sid, fps=20.0)
-            late.open_stream("late", fps=20.0, mode="stream", hop=4, lookahead=0)
+                c.open_stream(sid, fps=20.0)
+            if live:
+                c.open_stream("live", fps=20.0, mode="stream", hop=4, lookahead=0)
             for sid in sids:
-                greedy.send_window(sid, positions=source)
-            sends = []
-            while not sends:  # the backlog is running
-                msg = greedy.recv(60)
-                assert msg is not None
-                if isinstance(msg, m.Frames):
-                    sends.append(msg.timings["send"])
-            late.send_window("late", positions=walk[:20])
-            got = late.recv(60)
-            assert isinstance(got, m.Frames) and got.stream == "late", got
-            while (msg := greedy.recv(3.0)) is not None:  # the rest of the backlog (no close: no final windows)
-                if isinstance(msg, m.Frames):
-                    sends.append(msg.timings["send"])
-            assert len(sends) >= len(sids)
-            assert (got.timings["send"] < max(sends)) == late_first, (budget, got.timings["send"], sorted(sends))
-            for c in (greedy, late):
-                c.close()
+                c.send_window(sid, positions=source)
+            n = 0
+            while n < len(sids) and (msg := c.recv(60)) is not None:
+                n += isinstance(msg, m.Frames)
+            time.sleep(0.5)
+            assert w.windows_run >= 8
+            assert (w.batches <= 4) == few, (live, w.batches, w.windows_run)
+            c.close()
 
 
 def test_stream_slots_are_reserved_for_newcomers(st):
