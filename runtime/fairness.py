@@ -47,8 +47,10 @@ class Budgets:
 class FairQueue:
     """Model windows waiting to run, one FIFO per connection key, served round-robin.
 
-    ``extend(key, jobs)`` appends; ``popleft()`` takes the next job of the next connection in turn;
-    ``peek()`` shows it without taking it. Iteration visits every waiting job (in no fair order)."""
+    ``extend(key, jobs)`` appends (a connection that had nothing waiting takes the next turn: a light
+    connection's window is not queued behind a whole round of the busy ones); ``popleft()`` takes the next job
+    of the next connection in turn; ``peek()`` shows it without taking it. Iteration visits every waiting job
+    (in no fair order)."""
 
     def __init__(self) -> None:
         self.queues: OrderedDict[Any, deque[Any]] = OrderedDict()
@@ -58,8 +60,9 @@ class FairQueue:
         if not jobs:
             return
         q = self.queues.get(key)
-        if q is None:
+        if q is None:  # a connection with nothing waiting goes first: the others were served since its last turn
             q = self.queues[key] = deque()
+            self.queues.move_to_end(key, last=False)
         q.extend(jobs)
         self.size += len(jobs)
 

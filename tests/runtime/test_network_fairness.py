@@ -193,6 +193,18 @@ def test_numbers_outside_their_range_are_refused(st, walk, kw):
         assert sum(len(f.frame_index) for f in c.frames("ok", timeout=60)) == 200
 
 
+def test_fair_queue_serves_round_robin_and_a_newly_waiting_connection_next():
+    from morphostyle.runtime.fairness import FairQueue
+
+    q = FairQueue()
+    q.extend("busy", ["b1", "b2", "b3"])
+    q.extend("other", ["o1", "o2"])
+    assert [q.popleft(), q.popleft()] == ["o1", "b1"]  # "other" went first: it had nothing waiting before
+    q.extend("light", ["l1"])  # arrives while the others wait: takes the next turn
+    assert [q.popleft() for _ in range(len(q))] == ["l1", "o2", "b2", "b3"]
+    assert not q and q.count("busy") == 0
+
+
 def test_run_cost_keeps_batches_near_the_budget():
     from morphostyle.runtime.fairness import RunCost
 
