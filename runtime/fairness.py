@@ -47,9 +47,12 @@ class Budgets:
 class FairQueue:
     """Model windows waiting to run, one FIFO per connection key, served round-robin.
 
-    ``extend(key, jobs)`` appends (a connection that had nothing waiting takes the next turn: a light
-    connection's window is not queued behind a whole round of the busy ones); ``popleft()`` takes the next job
-    of the next connection in turn; ``peek()`` shows it without taking it. Iteration visits every waiting job
+    ``extend(key, jobs)`` appends; ``popleft()`` takes the next job of the next connection in turn;
+    ``peek()`` shows it without taking it. A connection whose queue runs empty keeps its place in the
+    rotation (an empty placeholder at the end, dropped when it reaches the front), so a window it sends
+    within one round waits for that round: refilling after every turn cannot jump the queue. A connection
+    that was not in the rotation at all (nothing waiting for a whole round) takes the next turn, so a light
+    connection's window is not queued behind a round of the busy ones. Iteration visits every waiting job
     (in no fair order)."""
 
     def __init__(self) -> None:
@@ -60,7 +63,7 @@ class FairQueue:
         if not jobs:
             return
         q = self.queues.get(key)
-        if q is None:  # a connection with nothing waiting goes first: the others were served since its last turn
+        if q is None:  # not in the rotation: the others have all been served since its last turn
             q = self.queues[key] = deque()
             self.queues.move_to_end(key, last=False)
         q.extend(jobs)
@@ -70,18 +73,21 @@ class FairQueue:
         q = self.queues.get(key)
         return 0 if q is None else len(q)
 
+    def _front(self) -> tuple[Any, deque[Any]]:
+        while True:
+            key, q = next(iter(self.queues.items()))
+            if q:
+                return key, q
+            del self.queues[key]  # a placeholder whose round is over
+
     def peek(self) -> Any:
-        key = next(iter(self.queues))
-        return self.queues[key][0]
+        return self._front()[1][0]
 
     def popleft(self) -> Any:
-        key, q = next(iter(self.queues.items()))
+        key, q = self._front()
         job = q.popleft()
         self.size -= 1
-        if q:
-            self.queues.move_to_end(key)  # the next connection's turn
-        else:
-            del self.queues[key]
+        self.queues.move_to_end(key)  # the next connection's turn (an empty queue stays as a placeholder)
         return job
 
     def __len__(self) -> int:
@@ -120,7 +126,8 @@ class RunCost:
 
 
 class BatchTimer:
-    """A running mean of the model's seconds per batch, for ``retry_after_ms``."""
+    """A running mean of seconds per batch (the worker feeds it the loop's wall seconds per window, with
+    ``max_batch`` 1), for ``retry_after_ms``."""
 
     def __init__(self, initial_s: float = 0.05, weight: float = 0.2) -> None:
         self.mean_s = initial_s

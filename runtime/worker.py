@@ -131,7 +131,8 @@ class Worker:
         self.pending = FairQueue()  # model windows waiting, one queue per connection, served round-robin
         self.budgets = Budgets(config.max_pending_windows, config.max_pending_windows_per_conn,
                                config.max_queue_bytes_per_conn, config.reserve_streams, config.reserved_share)
-        self.batch_timer = BatchTimer()
+        self.batch_timer = BatchTimer()  # the model's seconds per batch
+        self.window_timer = BatchTimer(initial_s=0.03)  # the loop's wall seconds per window (retry_after_ms)
         # seconds per model run by stream mode (a chunk window finishes 164 frames, a live one a hop), for
         # batches of about batch_budget_s
         self.run_cost = {"chunk": RunCost(0.03), "stream": RunCost(0.01)}
@@ -499,7 +500,7 @@ class Worker:
         check_window(s.pipe, msg)  # the pipeline's checks, features on a rig, a rig's joint order
         # a refused window is not consumed: the stream expects the same first_frame again
         check_window_budget(self.budgets, self.pending, conn.ident, self._queued_bytes(conn), window_bytes(msg),
-                            self.batch_timer, max(1, round(self.windows_run / max(self.batches, 1))))
+                            self.window_timer, 1)
         s.counters.frames_in += msg.num_frames
         self._queue(s.pipe.feed(msg, now))
 
@@ -588,7 +589,9 @@ class Worker:
             if batch:
                 t = time.perf_counter()
                 self._run(batch)
-                self._charge(batch, time.perf_counter() - t)
+                dt = time.perf_counter() - t
+                self._charge(batch, dt)
+                self.window_timer.add(dt / len(batch))
                 if not all_waiting:
                     return  # back to the sockets: windows that arrived meanwhile join the round-robin
 

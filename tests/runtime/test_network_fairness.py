@@ -119,7 +119,8 @@ def test_chunk_streams_alone_are_batched_whole_and_a_live_stream_bounds_the_batc
                 n += isinstance(msg, m.Frames)
             time.sleep(0.5)
             assert w.windows_run >= 8
-            assert (w.batches <= 4) == few, (live, w.batches, w.windows_run)
+            # chunk windows cost more than 1 ms each: with the budget, one window a batch
+            assert (w.windows_run / w.batches >= 2) == few, (live, w.batches, w.windows_run)
             c.close()
 
 
@@ -197,11 +198,18 @@ def test_fair_queue_serves_round_robin_and_a_newly_waiting_connection_next():
     from morphostyle.runtime.fairness import FairQueue
 
     q = FairQueue()
-    q.extend("busy", ["b1", "b2", "b3"])
-    q.extend("other", ["o1", "o2"])
+    q.extend("busy", ["b1", "b2", "b3", "b4", "b5"])
+    q.extend("other", ["o1"])
     assert [q.popleft(), q.popleft()] == ["o1", "b1"]  # "other" went first: it had nothing waiting before
-    q.extend("light", ["l1"])  # arrives while the others wait: takes the next turn
-    assert [q.popleft() for _ in range(len(q))] == ["l1", "o2", "b2", "b3"]
+    q.extend("light", ["l1"])  # not in the rotation: takes the next turn
+    assert q.popleft() == "l1"
+    # a connection that refills right after each of its turns keeps its place: the busy one is not starved
+    got = []
+    for i in range(3):
+        q.extend("light", [f"l{i + 2}"])
+        got += [q.popleft(), q.popleft()]
+    assert got == ["b2", "l2", "b3", "l3", "b4", "l4"]
+    assert [q.popleft() for _ in range(len(q))] == ["b5"]
     assert not q and q.count("busy") == 0
 
 
