@@ -103,11 +103,11 @@ class FairQueue:
 
 class RunCost:
     """A running mean of the seconds one model run costs the event loop (its share of the forward pass plus
-    its features and finishing), and how many runs fit a batch's time budget.
+    its features and finishing).
 
     A batch cannot be interrupted, so its length is what a window of another connection arriving meanwhile
-    waits: the worker keeps one per stream mode and fills a batch while the estimated seconds fit the budget
-    (at least one run); ``runs_within(budget)`` is that count for runs of one kind."""
+    waits: the worker keeps one per stream mode and fills a batch while the estimated seconds fit its time
+    budget (at least one run)."""
 
     def __init__(self, initial_s: float = 0.01, weight: float = 0.2) -> None:
         self.per_run_s = initial_s
@@ -116,13 +116,6 @@ class RunCost:
     def add(self, seconds: float, runs: int) -> None:
         if runs > 0 and math.isfinite(seconds) and seconds >= 0:
             self.per_run_s += self.weight * (seconds / runs - self.per_run_s)
-
-    def runs_within(self, budget_s: float, max_runs: int) -> int:
-        """Runs of one batch: as many as fit ``budget_s`` at the current estimate, 1 to ``max_runs``
-        (``budget_s`` 0: ``max_runs``, no time bound)."""
-        if budget_s <= 0:
-            return max_runs
-        return max(1, min(max_runs, int(budget_s / max(self.per_run_s, 1e-6))))
 
 
 class BatchTimer:

@@ -213,20 +213,19 @@ def test_fair_queue_serves_round_robin_and_a_newly_waiting_connection_next():
     assert not q and q.count("busy") == 0
 
 
-def test_run_cost_keeps_batches_near_the_budget():
+def test_run_cost_is_a_running_mean_per_run_that_ignores_bad_samples():
     from morphostyle.runtime.fairness import RunCost
 
     cost = RunCost(initial_s=0.01, weight=0.5)
-    assert cost.runs_within(0.04, 32) == 4 and cost.runs_within(0.0, 32) == 32  # 0: no time bound
-    assert cost.runs_within(0.001, 32) == 1  # at least one run, however slow
     cost.add(0.2, 4)  # 50 ms a run measured: the estimate moves halfway
-    assert abs(cost.per_run_s - 0.03) < 1e-12 and cost.runs_within(0.04, 32) == 1
+    assert abs(cost.per_run_s - 0.03) < 1e-12
     for _ in range(40):
         cost.add(0.008, 8)  # 1 ms a run
-    assert cost.runs_within(0.04, 32) == 32 and cost.runs_within(0.02, 32) in (19, 20)
+    assert abs(cost.per_run_s - 0.001) < 1e-9
     cost.add(float("nan"), 3)
-    cost.add(1.0, 0)  # ignored
-    assert cost.runs_within(0.02, 32) in (19, 20)
+    cost.add(1.0, 0)
+    cost.add(-1.0, 2)  # ignored
+    assert abs(cost.per_run_s - 0.001) < 1e-9
 
 
 def test_budgets_out_of_range_are_config_errors():
