@@ -76,6 +76,11 @@ def pub_hwm(frames: int) -> int:
     return max(16, frames // 10)
 
 
+def runs_needed(job: Job) -> int:
+    """Forward-pass rows a job takes in a batch: two while its stream cross-fades parameters, else one."""
+    return 1 if job.weights is None else 2
+
+
 def window_bytes(msg: m.Window) -> int:
     """Array bytes a window carries."""
     return sum(a.nbytes for a in (msg.positions, msg.rotations, msg.root, msg.features) if a is not None)
@@ -131,7 +136,6 @@ class Worker:
         self.pending = FairQueue()  # model windows waiting, one queue per connection, served round-robin
         self.budgets = Budgets(config.max_pending_windows, config.max_pending_windows_per_conn,
                                config.max_queue_bytes_per_conn, config.reserve_streams, config.reserved_share)
-        self.batch_timer = BatchTimer()  # the model's seconds per batch
         self.window_timer = BatchTimer(initial_s=0.03)  # the loop's wall seconds per window (retry_after_ms)
         # seconds per model run by stream mode (a chunk window finishes 164 frames, a live one a hop), for
         # batches of about batch_budget_s
@@ -576,7 +580,7 @@ class Worker:
             runs, cost = 0, 0.0
             while self.pending and runs < cfg.max_batch:
                 job = self.pending.peek()  # the next connection's turn (round-robin)
-                need = 1 if job.weights is None else 2
+                need = runs_needed(job)
                 est = need * self.run_cost[job.pipe.mode].per_run_s
                 if batch and (runs + need > cfg.max_batch or (not all_waiting and 0 < budget < cost + est)):
                     break
@@ -597,9 +601,9 @@ class Worker:
 
     def _charge(self, batch: list[Job], seconds: float) -> None:
         """Update the per-mode cost estimates from one batch's seconds, shared by the modes' estimated parts."""
-        runs = {"chunk": 0, "stream": 0}
+        runs = dict.fromkeys(self.run_cost, 0)
         for job in batch:
-            runs[job.pipe.mode] += 1 if job.weights is None else 2
+            runs[job.pipe.mode] += runs_needed(job)
         est = {k: n * self.run_cost[k].per_run_s for k, n in runs.items()}
         total = sum(est.values()) or 1.0
         for k, n in runs.items():
@@ -626,7 +630,6 @@ class Worker:
                 self._fail(job, exc)
             return
         end = self.clock()
-        self.batch_timer.add(end - start)
         self.batches += 1
         self.windows_run += len(inputs)
         by_job: dict[int, list[np.ndarray]] = {}

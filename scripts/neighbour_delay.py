@@ -26,20 +26,15 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import socket
 import subprocess
 import sys
 import time
 
 import numpy as np
 
+from morphostyle.runtime.cluster_bench import free_port
+
 KINDS = ("flood", "slow", "malformed", "stalled")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def hostile(kind: str, endpoint: str, stop_at: float, report, nice: int = 0) -> None:
