@@ -155,7 +155,7 @@ def simulate(st, n: int, seconds: float, mode: str, batched: bool, cached: bool,
             for j in batch:
                 j.pipe.prepare(j)
                 for feats, p in j.runs():
-                    inputs.append((feats, p.style.code(), p.body.beta, p.alpha))
+                    inputs.append((feats, p.style.code(), p.body.beta, p.alpha, j.width))
                     owners.append(j)
             outs = st.stylize_windows(*[list(x) for x in zip(*inputs, strict=True)])
             for j in batch:
@@ -221,6 +221,30 @@ def precision(st, report: BenchReport, cfg: BenchConfig) -> None:
     report.add("chunk-mode streams in real time, bf16 (naive column: fp32)", round(found["bf16"], 1),
                round(found["fp32"], 1), "streams", f"estimated from {n0} streams; output moves "
                f"{rel * 1000:.1f} mm root-aligned against fp32")
+
+
+def live_window(st, report: BenchReport, cfg: BenchConfig) -> None:
+    """The live window (``STREAM_WINDOW`` rows, the worker's default) against the full 196-row window, side by
+    side: stream-mode streams at the live hop / lookahead computed in real time (naive column: 196 rows),
+    best of two alternating runs, and how far each output is from chunk mode's (root-aligned)."""
+    from morphostyle.canonical import CHUNK, STREAM_WINDOW
+
+    secs = 6.0 if cfg.quick else 30.0
+    _, ref = simulate(st, 1, secs, "chunk", True, True, 0, 0)
+    hop, look = cfg.live_hop, cfg.live_lookahead
+    n0 = 4 if cfg.quick else 10
+    found: dict[int, float] = {}
+    dist: dict[int, float] = {}
+    for w in (STREAM_WINDOW, CHUNK, STREAM_WINDOW, CHUNK):
+        dt, out = simulate(st, n0, cfg.capacity_seconds, "stream", True, True, hop, look, stream_window=w)
+        found[w] = max(found.get(w, 0.0), n0 * cfg.capacity_seconds / dt)
+        if w not in dist:
+            _, one = simulate(st, 1, secs, "stream", True, True, hop, look, stream_window=w)
+            dist[w] = root_aligned_distance(one["positions"], ref["positions"])
+    report.add(f"stream-mode streams in real time, {STREAM_WINDOW}-row live window (naive column: {CHUNK} rows)",
+               round(found[STREAM_WINDOW], 1), round(found[CHUNK], 1), "streams",
+               f"hop {hop}, lookahead {look}, estimated from {n0} streams; vs chunk mode (root-aligned) "
+               f"{dist[STREAM_WINDOW] * 100:.1f} cm ({CHUNK} rows: {dist[CHUNK] * 100:.1f} cm)")
 
 
 def root_aligned_distance(a: np.ndarray, b: np.ndarray) -> float:
@@ -473,6 +497,7 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> BenchReport:
     machine = f"{platform.machine()}, {threading.active_count()} threads, torch threads 1, device {st.device}"
     chunk_latency(st, report, 3 if cfg.quick else 20)
     capacity(st, report, cfg)
+    live_window(st, report, cfg)
     if st.device.type == "cpu":
         precision(st, report, cfg)
     sockets(st, report, cfg, "chunk")

@@ -43,7 +43,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     cfg = WorkerConfig(bind=args.bind, pub=None if args.no_pub else args.pub, max_batch=args.max_batch,
                        heartbeat_s=args.heartbeat, curve_secret=args.curve_secret, curve_allow=args.curve_allow,
                        insecure=args.insecure, pub_hwm_frames=args.pub_hwm_frames,
-                       batch_budget_s=args.batch_budget_ms / 1000.0)
+                       batch_budget_s=args.batch_budget_ms / 1000.0, stream_window=args.stream_window)
     session = None
     if args.record:
         session = SessionWriter(args.record, meta={"checkpoint": st.checkpoint_id, "device": str(st.device),
@@ -194,6 +194,7 @@ def cmd_fuzz(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from morphostyle.motion.output import add_output_options
+    from morphostyle.runtime.config import WorkerConfig
 
     p = sub.add_parser("serve", help="run the streaming worker (ROUTER + PUB on 127.0.0.1)")
     p.add_argument("--bind", default="tcp://127.0.0.1:5555", help="ROUTER endpoint (clients connect a DEALER)")
@@ -210,6 +211,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="while a stream-mode (live) stream is open: one batch's estimated milliseconds (model + "
                         "finishing); the worker reads its sockets between batches, so a live window waits about one "
                         "batch (0: no time bound; with only chunk streams open a batch is --max-batch windows)")
+    p.add_argument("--stream-window", type=int, default=WorkerConfig.stream_window,
+                   help="stream mode (live): feature rows (20 fps) one model window spans, at least hop + lookahead; "
+                        "shorter is cheaper per hop (default %(default)s; see docs/runtime.md 'live window')")
     p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
                    help="forward passes in fp32 (default, exact) or under bfloat16 autocast (faster on CPUs with "
                         "AVX512-BF16/AMX; outputs move by a few mm, see docs/runtime.md)")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from morphostyle.canonical import CHUNK
+from morphostyle.canonical import CHUNK, STREAM_WINDOW
 from morphostyle.errors import ConfigError
 from morphostyle.protocol.limits import Limits
 
@@ -35,6 +35,8 @@ class WorkerConfig:
     cache_styles: bool = True  # False: recompute a reference style code for every window (naive baseline)
     overlap: int = 32  # chunk mode: rows shared by consecutive 196-row windows, cross-faded (a multiple of 4)
     past_context: int = 64  # canonical frames before a window used for its feature extraction (not stylised)
+    stream_window: int = STREAM_WINDOW  # stream mode: feature rows a window spans (at least hop + lookahead); the forward
+    #                             pass, the features and so a live stream's cost per hop scale with it
     root: str = "source"  # where a stream's output root goes: "source" follows the performer, "model" integrates
     foot_lock: bool = True  # contact-aware foot locking and the floor (model/infer/windows.FinishConfig)
     default_crossfade: int = 32  # output frames of a set_* crossfade when the client gives none
@@ -72,6 +74,8 @@ class WorkerConfig:
             raise ConfigError("max_batch >= 1, max_queue_frames >= 196 and max_pending_windows >= 1 are needed")
         if not 0 < self.heartbeat_s <= 3600 or self.idle_factor < 1:
             raise ConfigError("heartbeat_s must be in (0, 3600] and idle_factor >= 1")
+        if not 8 <= self.stream_window <= CHUNK:
+            raise ConfigError(f"stream_window must be in [8, {CHUNK}] feature rows, got {self.stream_window}")
         if not 0 <= self.default_crossfade <= CHUNK or self.past_context < 0:
             raise ConfigError("default_crossfade must be in [0, 196] and past_context >= 0")
         if self.max_pending_windows_per_conn < 1 or self.max_connections < 1 or self.pub_hwm_frames < 1:

@@ -13,8 +13,9 @@ offline ``Stylizer``, which stylises a clip exactly as a chunk-mode stream of it
   ``196 - overlap`` rows; each job emits the rows up to the next window's start; the ``overlap``
   rows two windows share are cross-faded linearly in feature space. Latency: 196 frames.
 * ``stream`` mode: a sliding window ending ``lookahead`` rows after the ``hop`` rows it emits (at
-  most 196 rows, fewer at the start); the rows the previous window predicted as its lookahead are
-  cross-faded into the new ones. Latency: ``hop + lookahead`` frames.
+  most ``stream_window`` rows, 64 by default, or ``hop + lookahead`` if more; fewer at the start), run at
+  its own width; the rows the previous window predicted as its lookahead are cross-faded into the new
+  ones. Latency: ``hop + lookahead`` frames.
 
 Features of a window are extracted from its canonical frames plus up to ``past_context`` frames
 before it (HumanML3D's uniform skeleton and placement, as for a clip); a features stream's rows
@@ -34,7 +35,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from morphostyle.canonical import CHUNK
+from morphostyle.canonical import CHUNK, STREAM_WINDOW
 from morphostyle.model.infer import windows as W
 from morphostyle.model.infer.stylizer import Body
 from morphostyle.motion import features as F
@@ -93,6 +94,11 @@ class Job:
     def span(self) -> W.Span:
         return W.Span(self.start, self.stop, self.emit_from, self.emit_to, self.final)
 
+    @property
+    def width(self) -> int:
+        """Rows the forward pass pads this job's window to: its stream's window length (``stylize_windows``)."""
+        return self.pipe.plan.chunk
+
     def runs(self) -> list[tuple[np.ndarray, Params]]:
         """The (features, params) forward-pass inputs of this job: one, or two during a fade."""
         if self.start == self.stop:  # only the stream's very last frame is left (see flush)
@@ -123,14 +129,15 @@ class StreamPipeline:
     def __init__(self, stream: str, converter: SourceConverter, fps: float, params: Params, *,
                  mode: str = "chunk", hop: int | None = None, lookahead: int | None = None, overlap: int = 32,
                  past_context: int = 64, max_queue_frames: int = 4096, finish: W.FinishConfig | None = None,
-                 stream_window: int = CHUNK) -> None:
+                 stream_window: int = STREAM_WINDOW) -> None:
         self.stream = stream
         self.converter = converter
         self.fps = float(fps)
         self.mode = mode
         self.overlap = overlap if mode == "chunk" else 0
         self.plan = (W.WindowPlan.chunked(overlap, CHUNK) if mode == "chunk" else
-                     W.WindowPlan.streaming(int(hop), int(lookahead), stream_window))  # type: ignore[arg-type]
+                     W.WindowPlan.streaming(int(hop), int(lookahead),  # type: ignore[arg-type]
+                                            max(int(stream_window), int(hop) + int(lookahead))))  # type: ignore[arg-type]
         self.hop = self.plan.hop  # rows emitted per job
         self.lookahead = self.plan.lookahead
         self.past_context = past_context

@@ -484,7 +484,8 @@ class Worker:
         pipe = StreamPipeline(msg.stream, converter, msg.fps, Params(style, body_id, body, float(msg.alpha)),
                               mode=msg.mode, hop=msg.hop, lookahead=msg.lookahead, overlap=cfg.overlap,
                               past_context=cfg.past_context, max_queue_frames=cfg.max_queue_frames,
-                              finish=FinishConfig(root=cfg.root, foot_lock=cfg.foot_lock))
+                              finish=FinishConfig(root=cfg.root, foot_lock=cfg.foot_lock),
+                              stream_window=cfg.stream_window)
         s = Stream(msg.stream, conn, pipe, StreamCounters(msg.stream, msg.mode, cfg.latency_samples),
                    Sequencer(self.clock), topic=new_topic() if self.gate is not None else None)
         self.streams[msg.stream] = s
@@ -492,7 +493,7 @@ class Worker:
             self.gate.topics.add(s.topic)
         conn.streams.add(msg.stream)
         self._both(s, m.StreamOpened(stream=msg.stream, style_id=style.style_id, body_id=body_id, mode=msg.mode,
-                                     chunk_frames=CHUNK, fps=FPS, latency_frames=pipe.latency_frames,
+                                     chunk_frames=pipe.plan.chunk, fps=FPS, latency_frames=pipe.latency_frames,
                                      hop=msg.hop, lookahead=msg.lookahead, reply_to=msg.msg_id,
                                      rest_offsets=body_rest(body), parents=m.C.PARENTS,
                                      pub_topic=None if s.topic is None else s.topic[:-1].decode()))
@@ -616,15 +617,14 @@ class Worker:
             try:
                 job.pipe.prepare(job)
                 for feats, p in job.runs():
-                    inputs.append((feats, p.style.code(), p.body.beta, p.alpha))
+                    inputs.append((feats, p.style.code(), p.body.beta, p.alpha, job.width))
                     owners.append(job)
                 ok.append(job)
             except Exception as exc:  # one stream's bad data must not stop the others
                 self._fail(job, exc)
         start = self.clock()
         try:
-            outs = self.stylizer.stylize_windows([i[0] for i in inputs], [i[1] for i in inputs],
-                                                 [i[2] for i in inputs], [i[3] for i in inputs]) if inputs else []
+            outs = self.stylizer.stylize_windows(*[list(x) for x in zip(*inputs, strict=True)]) if inputs else []
         except Exception as exc:  # the batch failed as a whole: fail its streams, keep serving the rest
             for job in ok:
                 self._fail(job, exc)

@@ -50,7 +50,8 @@ END = 0.05  # metres: the BVH writer's End Site length
 
 
 def stream_clip(st: Stylizer, pos: np.ndarray, style: str, body: str, alpha: float, hop: int = 10,
-                look: int = 10, finish: FinishConfig | None = None) -> dict[str, np.ndarray]:
+                look: int = 10, finish: FinishConfig | None = None,
+                stream_window: int | None = None) -> dict[str, np.ndarray]:
     """A clip of canonical positions (T, 22, 3) at 20 fps through one in-process stream-mode pipeline."""
     from morphostyle.protocol.messages import Source, Style, Target, Window
     from morphostyle.runtime.banks import BodyBank, StyleBank
@@ -61,7 +62,8 @@ def stream_clip(st: Stylizer, pos: np.ndarray, style: str, body: str, alpha: flo
     ref = styles.resolve(Style(kind="preset", name=style))
     bid, b = bodies.resolve(Target(kind="preset", name=body))
     pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, Params(ref, bid, b, alpha),
-                          mode="stream", hop=hop, lookahead=look, finish=finish or FinishConfig(root="source"))
+                          mode="stream", hop=hop, lookahead=look, finish=finish or FinishConfig(root="source"),
+                          **({"stream_window": stream_window} if stream_window else {}))
     blocks = []
 
     def run(jobs):
@@ -69,7 +71,8 @@ def stream_clip(st: Stylizer, pos: np.ndarray, style: str, body: str, alpha: flo
             pipe.prepare(j)
             runs = j.runs()
             outs = st.stylize_windows([f for f, _ in runs], [p.style.code() for _, p in runs],
-                                      [p.body.beta for _, p in runs], [p.alpha for _, p in runs]) if runs else []
+                                      [p.body.beta for _, p in runs], [p.alpha for _, p in runs],
+                                      [j.width] * len(runs)) if runs else []
             blk = pipe.complete(j, outs)
             if blk is not None:
                 blocks.append(blk)

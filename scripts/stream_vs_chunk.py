@@ -6,7 +6,8 @@ For each model (the shipped weights unless ``--weights`` names folders or shippe
 runs of the split (``--clips`` of them, spread over the list), each stylised with a rotating style preset on a
 rotating body (neutral, child, tall) at alpha 0 and at the model's default, offline (``Stylizer.stylize``,
 which is exactly a chunk-mode stream of the clip) and through one in-process stream-mode pipeline of the
-worker (``scripts/feet_report.stream_clip``: 3-frame windows of positions) at each (hop, lookahead). Reported:
+worker (``scripts/feet_report.stream_clip``: 3-frame windows of positions) at each (hop, lookahead) and each
+stream-mode window length (``--stream-windows``, feature rows a stream window spans; 196 by default). Reported:
 the mean joint distance of the two outputs after subtracting each frame's root (root-aligned; the root paths
 differ by construction: each stream window integrates its own root velocities), in cm, mean over the clips.
 ``morphostyle bench`` measures the same on its synthetic walk. Prints a Markdown table; ``--json`` writes it.
@@ -24,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from feet_report import BODIES, stream_clip  # noqa: E402
 
+from morphostyle.canonical import CHUNK  # noqa: E402
 from morphostyle.model.infer.stylizer import Stylizer  # noqa: E402
 from morphostyle.paths import cache_dir  # noqa: E402
 from morphostyle.runtime.bench import root_aligned_distance  # noqa: E402
@@ -38,7 +40,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", default="test", choices=("train", "val", "test"))
     ap.add_argument("--cache", default=str(cache_dir("clips")))
     ap.add_argument("--json", default=None, help="also write the rows here")
+    ap.add_argument("--stream-windows", type=int, nargs="*", default=[CHUNK],
+                    help=f"stream-mode window lengths in feature rows to try (default {CHUNK})")
+    ap.add_argument("--combos", nargs="*", default=None,
+                    help="hop/lookahead pairs, e.g. 2/0 4/2 (default: " + " ".join(f"{h}/{k}" for h, k in COMBOS) + ")")
     args = ap.parse_args(argv)
+    try:
+        combos = tuple(tuple(int(x) for x in c.split("/")) for c in args.combos) if args.combos else COMBOS
+        assert all(len(c) == 2 and c[0] >= 1 and c[1] >= 0 for c in combos)
+    except (ValueError, AssertionError):
+        ap.error("--combos takes hop/lookahead pairs such as 4/2 (hop >= 1, lookahead >= 0)")
+    if any(not (c[0] + c[1] <= w <= CHUNK) for c in combos for w in args.stream_windows):
+        ap.error(f"each --stream-windows length must be at least hop + lookahead and at most {CHUNK}")
     import torch
 
     from morphostyle.motion.data.dataset import ClipCache
@@ -56,22 +69,22 @@ def main(argv: list[str] | None = None) -> int:
         st = Stylizer.load(w) if w else Stylizer.load()
         presets = sorted(st.presets)
         for alpha in (0.0, st.default_alpha):
-            dist = {c: [] for c in COMBOS}
+            dist = {(c, sw): [] for c in combos for sw in args.stream_windows}
             for i, clip in enumerate(picks):
                 pos = cache.load(clip["clip_id"])["joints"].astype(np.float64)  # (T, 22, 3) at 20 fps
                 style, body = presets[(3 * i) % len(presets)], BODIES[i % len(BODIES)]
                 off = st.stylize(pos, style, body, alpha).joints
-                for hop, look in COMBOS:
-                    s = stream_clip(st, pos, style, body, alpha, hop=hop, look=look)["positions"]
-                    dist[(hop, look)].append(100 * root_aligned_distance(s, off))
-            for (hop, look), d in dist.items():
-                rows.append({"weights": w or "shipped", "alpha": alpha, "hop": hop, "lookahead": look,
+                for (hop, look), sw in dist:
+                    s = stream_clip(st, pos, style, body, alpha, hop=hop, look=look, stream_window=sw)["positions"]
+                    dist[((hop, look), sw)].append(100 * root_aligned_distance(s, off))
+            for ((hop, look), sw), d in dist.items():
+                rows.append({"weights": w or "shipped", "alpha": alpha, "hop": hop, "lookahead": look, "window": sw,
                              "clips": len(d), "root_aligned_cm_mean": round(float(np.mean(d)), 2),
                              "root_aligned_cm_max": round(float(np.max(d)), 2)})
-    print("| weights | alpha | hop / lookahead | root-aligned distance to chunk mode: mean / max over clips |")
-    print("| --- | --- | --- | --- |")
+    print("| weights | alpha | hop / lookahead | window | root-aligned distance to chunk mode: mean / max over clips |")
+    print("| --- | --- | --- | --- | --- |")
     for r in rows:
-        print(f"| {r['weights']} | {r['alpha']:g} | {r['hop']} / {r['lookahead']} | "
+        print(f"| {r['weights']} | {r['alpha']:g} | {r['hop']} / {r['lookahead']} | {r['window']} | "
               f"{r['root_aligned_cm_mean']:.1f} / {r['root_aligned_cm_max']:.1f} cm ({r['clips']} clips) |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")

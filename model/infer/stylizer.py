@@ -334,20 +334,34 @@ class Stylizer:
 
     @torch.no_grad()
     def stylize_windows(self, windows: list[np.ndarray], styles: list[torch.Tensor], betas: list[np.ndarray],
-                        alphas: list[float]) -> list[np.ndarray]:
-        """Raw feature windows (W_i, 263) -> stylised raw windows, all in one forward pass.
+                        alphas: list[float], widths: list[int] | None = None) -> list[np.ndarray]:
+        """Raw feature windows (W_i, 263) -> stylised raw windows, in one forward pass per width.
 
-        Every window is edge-padded to the same width (``chunk``, or the longest window rounded up
-        to a multiple of 4 if longer) and cropped back, so a window's result never depends on what
-        else is in the batch (batched equals unbatched; replays are exact).
+        Window i is edge-padded to its width (``widths[i]``, default ``chunk``; a longer window to its own
+        length; both rounded up to a multiple of 4) and cropped back, so a window's result never depends
+        on what else is in the batch (batched equals unbatched; replays are exact). Windows of the same
+        width share one forward pass (a short stream-mode window runs at its own width, not at ``chunk``).
         """
         if not windows:
             return []
-        if not (len(windows) == len(styles) == len(betas) == len(alphas)):
-            raise ConfigError("stylize_windows needs one style, beta and alpha per window")
+        if not (len(windows) == len(styles) == len(betas) == len(alphas)) or (
+                widths is not None and len(widths) != len(windows)):
+            raise ConfigError("stylize_windows needs one style, beta, alpha (and width, if any) per window")
         down = self.model.cfg.downsample
-        width = max(self.config.chunk, max(len(w) for w in windows))
-        width = -(-width // down) * down
+        wanted = [self.config.chunk] * len(windows) if widths is None else [int(w) for w in widths]
+        pad = [-(-max(w, len(x)) // down) * down for w, x in zip(wanted, windows, strict=True)]
+        out: list[np.ndarray | None] = [None] * len(windows)
+        for width in sorted(set(pad)):
+            idx = [i for i, p in enumerate(pad) if p == width]
+            res = self._forward([windows[i] for i in idx], [styles[i] for i in idx], [betas[i] for i in idx],
+                                [alphas[i] for i in idx], width)
+            for i, r in zip(idx, res, strict=True):
+                out[i] = r
+        return out  # type: ignore[return-value]
+
+    def _forward(self, windows: list[np.ndarray], styles: list[torch.Tensor], betas: list[np.ndarray],
+                 alphas: list[float], width: int) -> list[np.ndarray]:
+        """One forward pass of windows edge-padded to ``width`` rows (the batch padded to its bucket)."""
         n = len(windows)
         if self.config.batch_buckets and batch_bucket(n) > n:  # pad rows repeat the first window; dropped below
             extra = batch_bucket(n) - n

@@ -51,6 +51,28 @@ def test_batched_equals_unbatched(st, walk):
         assert np.allclose(together[i], alone, atol=1e-5)
 
 
+def test_windows_of_other_widths_batched_equal_unbatched_and_run_at_their_width(st, walk):
+    feats = st.features_of(walk)
+    wins = [feats[0:196], feats[100:164], feats[200:250], feats[10:206]]
+    widths = [196, 64, 64, 64]  # the last is longer than its width: it runs at its own length
+    styles = [st.style_code(s) for s in ("elderly", "proud", "exhausted", "proud")]
+    betas = [st.body(b).beta for b in ("child", "tall", "neutral", "tall")]
+    alphas = [0.5, 1.0, 1.5, 1.0]
+    together = st.stylize_windows(wins, styles, betas, alphas, widths)
+    for i in range(4):
+        alone = st.stylize_windows([wins[i]], [styles[i]], [betas[i]], [alphas[i]], [widths[i]])[0]
+        assert alone.shape == wins[i].shape and np.allclose(together[i], alone, atol=1e-5)
+    # a 64-row window at width 64 is the forward pass of exactly those rows (no edge padding) ...
+    x = st.normalize(wins[1])[None]
+    exact = st.model.stylize(x, styles[1][None], torch.tensor(betas[1], dtype=torch.float32)[None],
+                             torch.tensor([[[1.0]]]))[0]
+    assert np.allclose(together[1], st.denormalize(exact)[0], atol=1e-5)
+    # ... and not the same as the window padded to the chunk (the default width)
+    assert not np.allclose(together[1], st.stylize_windows([wins[1]], [styles[1]], [betas[1]], [1.0])[0], atol=1e-4)
+    with pytest.raises(ConfigError, match="width"):
+        st.stylize_windows(wins, styles, betas, alphas, widths[:2])
+
+
 def test_batches_run_at_few_shapes_and_padding_changes_no_result(st, walk):
     from dataclasses import replace
 

@@ -231,6 +231,7 @@ def test_run_cost_is_a_running_mean_per_run_that_ignores_bad_samples():
 def test_budgets_out_of_range_are_config_errors():
     from morphostyle.errors import ConfigError
 
-    for bad in ({"batch_budget_s": -0.01}, {"batch_budget_s": 1e9}, {"drain_budget_s": 0.0}):
+    for bad in ({"batch_budget_s": -0.01}, {"batch_budget_s": 1e9}, {"drain_budget_s": 0.0},
+                {"stream_window": 4}, {"stream_window": 197}):
         with pytest.raises(ConfigError):
             WorkerConfig(**bad)

@@ -39,7 +39,7 @@ def run(st, pipe, positions, splits, changes=None):
             pipe.prepare(j)
             r = j.runs()
             outs = st.stylize_windows([x[0] for x in r], [x[1].style.code() for x in r], [x[1].body.beta for x in r],
-                                      [x[1].alpha for x in r])
+                                      [x[1].alpha for x in r], [j.width] * len(r))
             b = pipe.complete(j, outs)
             jobs.append(j)
             if b is not None:
@@ -132,6 +132,27 @@ def test_stream_mode_latency_and_continuity(st, walk):
     root = cat(blocks, "root")
     steps = np.linalg.norm(np.diff(root, axis=0), axis=-1)
     assert steps.max() < 0.2
+
+
+def test_a_short_stream_window_spans_its_rows_runs_at_its_width_and_is_continuous(st, walk):
+    pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode="stream",
+                          hop=4, lookahead=2, stream_window=64)
+    assert pipe.latency_frames == 6
+    blocks, jobs = run(st, pipe, walk[:200], [3] * 67)
+    full = [j for j in jobs[:-1] if j.start > 0]
+    assert full and all(j.stop - j.start == 64 and j.width == 64 and j.stop == j.emit_to + 2 for j in full)
+    assert all(j.stop - j.start <= 64 for j in jobs)
+    wide = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode="stream",
+                          hop=40, lookahead=30, stream_window=64)
+    assert wide.plan.chunk == 70  # at least hop + lookahead
+    assert np.array_equal(cat(blocks, "frame_index"), np.arange(200))
+    steps = np.linalg.norm(np.diff(cat(blocks, "root"), axis=0), axis=-1)
+    assert steps.max() < 0.2
+    # 196-row windows are other windows, so other rows (the window length is what changed)
+    long = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode="stream",
+                          hop=4, lookahead=2, stream_window=CHUNK)
+    other = cat(run(st, long, walk[:200], [3] * 67)[0], "positions")
+    assert not np.allclose(other, cat(blocks, "positions"), atol=1e-4)
 
 
 def test_heading_and_positions_follow_the_input_through_an_identity_model(st, walk):

@@ -425,6 +425,12 @@ def test_bench_pieces_run_and_report_ratios(st):
     dt, out = simulate(st, 2, 3.0, "stream", True, True, 10, 4)
     assert dt > 0 and len(out["positions"]) == 60
     assert "| model latency per 196-frame chunk, batch 1 |" in report.table()
+    from morphostyle.runtime.bench import BenchConfig, live_window
+
+    live = BenchReport()
+    live_window(st, live, BenchConfig(quick=True, capacity_seconds=2.0))
+    (row,) = live.rows
+    assert row["unit"] == "streams" and row["ours"] > 0 and row["naive"] > 0 and "root-aligned" in row["note"]
 
 
 def test_hostile_but_well_formed_streams_fail_alone(st, walk):
