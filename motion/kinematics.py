@@ -107,8 +107,8 @@ def _forward_kinematics_walk(local_quats, root_pos, offsets, parents):
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) minimising sum w |R src_k - dst_k|^2; src/dst (..., K, 3)."""
-    h = np.einsum("...ki,...kj,k->...ij", dst, src, weights)  # (..., 3, 3)
+    """Rotation matrices (..., 3, 3) minimising sum w |R src_k - dst_k|^2; src/dst (..., K, 3), weights (..., K)."""
+    h = np.einsum("...ki,...kj,...k->...ij", dst, src, weights)  # (..., 3, 3)
     u, _, vt = np.linalg.svd(h)
     d = np.sign(np.linalg.det(u @ vt))
     d = np.where(d == 0, 1.0, d)
@@ -117,10 +117,14 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray) -> np.ndarray
     return (u * diag[..., None, :]) @ vt
 
 
-def inverse_kinematics(positions: np.ndarray, skeleton: Skeleton, eps: float = 1e-9) -> np.ndarray:
+def inverse_kinematics(positions: np.ndarray, skeleton: Skeleton, eps: float = 1e-9,
+                       offsets: np.ndarray | None = None) -> np.ndarray:
     """Joint positions (..., J, 3) -> local rotations (..., J, 4) on ``skeleton`` (see module doc).
 
     The root position is ``positions[..., 0, :]``. Numpy only (data preparation and BVH export).
+    ``offsets`` (..., J, 3), broadcastable to the positions' frames: a rest per frame (frames of
+    several skeletons of ``skeleton``'s tree solved in one call; which bones have a direction is
+    ``skeleton``'s); default ``skeleton.offsets``. A frame's result does not depend on the others.
     One tree depth at a time: the one-child joints of a level in one call (the same arithmetic per
     joint as a joint-by-joint walk), branch joints (Kabsch) one by one.
     """
@@ -130,11 +134,12 @@ def inverse_kinematics(positions: np.ndarray, skeleton: Skeleton, eps: float = 1
     if positions.shape[-2:] != (nj, 3):
         raise ValueError(f"positions {positions.shape} do not match a {nj}-joint skeleton")
     kids = children_of(skeleton.parents)
-    offsets = skeleton.offsets
+    off = np.broadcast_to(skeleton.offsets if offsets is None else np.asarray(offsets, np.float64),
+                          lead + (nj, 3))  # (..., J, 3)
     par = np.asarray(skeleton.parents)
     local = qidentity(lead + (nj,))
     glob = qidentity(lead + (nj,))
-    nonzero = np.linalg.norm(offsets, axis=-1) > eps  # (J,) bones with a direction
+    nonzero = np.linalg.norm(skeleton.offsets, axis=-1) > eps  # (J,) bones with a direction
     live = [[c for c in kids[j] if nonzero[c]] for j in range(nj)]
     for level in depth_levels(skeleton.parents):
         single = np.asarray([j for j in level if len(live[j]) == 1 and par[j] >= 0], np.int64)
@@ -144,7 +149,8 @@ def inverse_kinematics(positions: np.ndarray, skeleton: Skeleton, eps: float = 1
             bone = positions[..., child, :] - positions[..., single, :]  # (..., n, 3)
             d = qrot(qinv(parent_rot), bone)
             ok = np.linalg.norm(bone, axis=-1, keepdims=True) > eps
-            q_loc = qbetween(np.broadcast_to(offsets[child], d.shape), np.where(ok, d, offsets[child]))
+            rest = off[..., child, :]  # (..., n, 3)
+            q_loc = qbetween(rest, np.where(ok, d, rest))
             local[..., single, :] = q_loc
             glob[..., single, :] = qmul(parent_rot, q_loc)
         done = set(single.tolist())
@@ -164,14 +170,14 @@ def inverse_kinematics(positions: np.ndarray, skeleton: Skeleton, eps: float = 1
                 bone = positions[..., c, :] - positions[..., j, :]
                 d = qrot(inv_parent, bone)
                 ok = np.linalg.norm(bone, axis=-1, keepdims=True) > eps
-                q_loc = qbetween(np.broadcast_to(offsets[c], d.shape), np.where(ok, d, offsets[c]))
+                q_loc = qbetween(off[..., c, :], np.where(ok, d, off[..., c, :]))
             else:
-                src = np.stack([offsets[c] for c in ch], axis=0)  # (K, 3)
+                src = off[..., ch, :]  # (..., K, 3)
                 bones = np.stack([positions[..., c, :] - positions[..., j, :] for c in ch], axis=-2)
                 norms = np.linalg.norm(bones, axis=-1, keepdims=True)
                 dirs = np.where(norms > eps, bones / np.maximum(norms, eps), 0.0)
-                lengths = np.linalg.norm(src, axis=-1)
-                unit_src = src / lengths[:, None]
+                lengths = np.linalg.norm(src, axis=-1)  # (..., K)
+                unit_src = src / lengths[..., None]
                 d = qrot(inv_parent[..., None, :], dirs)  # (..., K, 3) in the parent's frame
                 q_loc = matrix_to_quat(_kabsch(unit_src, d, lengths))
             local[..., j, :] = q_loc
@@ -179,17 +185,20 @@ def inverse_kinematics(positions: np.ndarray, skeleton: Skeleton, eps: float = 1
     return local
 
 
-def rigid_positions(positions: np.ndarray, rest: Skeleton, lengths: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+def rigid_positions(positions: np.ndarray, rest: Skeleton, lengths: np.ndarray, eps: float = 1e-9,
+                    offsets: np.ndarray | None = None) -> np.ndarray:
     """``forward_kinematics(inverse_kinematics(positions, rest), ...)`` with ``rest``'s directions and the
     per-frame bone ``lengths`` (T, J), computed directly: positions (T, J, 3) whose bones already have those
     lengths keep every one-child bone (IK's shortest arc turns the rest direction exactly onto it), and
     each branch joint's children move onto the branch's best-fit (Kabsch) rotation of their rest
     directions, carrying their subtrees along. Equal to the IK/FK round trip up to rounding, at a fraction
-    of its cost."""
+    of its cost. ``offsets`` (T, J, 3): a rest per frame, as in ``inverse_kinematics`` (default
+    ``rest.offsets``)."""
     out = np.array(positions, dtype=np.float64, copy=True)  # (T, J, 3)
     kids = children_of(rest.parents)
-    rest_len = rest.bone_lengths
-    nonzero = rest_len > eps
+    off = np.broadcast_to(rest.offsets if offsets is None else np.asarray(offsets, np.float64),
+                          out.shape)  # (T, J, 3)
+    nonzero = rest.bone_lengths > eps
     subtree = [[c] for c in range(rest.num_joints)]  # each joint's subtree, itself first
     for j in reversed(range(rest.num_joints)):
         p = rest.parents[j]
@@ -199,13 +208,15 @@ def rigid_positions(positions: np.ndarray, rest: Skeleton, lengths: np.ndarray, 
         ch = [c for c in kids[j] if nonzero[c]]
         if len(ch) < 2:
             continue
-        unit_src = rest.offsets[ch] / rest_len[ch, None]  # (K, 3)
+        src = off[:, ch]  # (T, K, 3)
+        src_len = np.linalg.norm(src, axis=-1)  # (T, K)
+        unit_src = src / src_len[..., None]  # (T, K, 3)
         bones = out[:, ch] - out[:, j : j + 1]  # (T, K, 3)
         norms = np.linalg.norm(bones, axis=-1, keepdims=True)
         dirs = np.where(norms > eps, bones / np.maximum(norms, eps), 0.0)
-        rot = _kabsch(unit_src, dirs, rest_len[ch])  # (T, 3, 3)
+        rot = _kabsch(unit_src, dirs, src_len)  # (T, 3, 3)
         for k, c in enumerate(ch):
-            new = out[:, j] + (rot @ unit_src[k]) * lengths[:, c : c + 1]  # (T, 3)
+            new = out[:, j] + np.einsum("tij,tj->ti", rot, unit_src[:, k]) * lengths[:, c : c + 1]  # (T, 3)
             out[:, subtree[c]] += (new - out[:, c])[:, None]
     return out
 

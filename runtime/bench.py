@@ -129,6 +129,7 @@ def simulate(st, n: int, seconds: float, mode: str, batched: bool, cached: bool,
              fps: float = 30.0, stream_window: int | None = None) -> tuple[float, dict[str, np.ndarray]]:
     """Compute seconds for n streams of ``seconds`` of 30 fps motion through the pipelines; the first
     stream's output positions."""
+    from morphostyle.model.infer.windows import finish_blocks
     from morphostyle.protocol.messages import Source, Style, Target
     from morphostyle.runtime.banks import BodyBank, StyleBank
     from morphostyle.runtime.pipeline import Params, StreamPipeline
@@ -158,9 +159,12 @@ def simulate(st, n: int, seconds: float, mode: str, batched: bool, cached: bool,
                     inputs.append((feats, p.style.code(), p.body.beta, p.alpha, j.width))
                     owners.append(j)
             outs = st.stylize_windows(*[list(x) for x in zip(*inputs, strict=True)])
-            for j in batch:
-                res = [o for o, w in zip(outs, owners, strict=True) if w is j]
-                blk = j.pipe.complete(j, res)
+            begun = [(j, j.pipe.complete_begin(j, [o for o, w in zip(outs, owners, strict=True) if w is j]))
+                     for j in batch]
+            done = iter(finish_blocks([p for _, p in begun if p is not None]) if batched else
+                        [finish_blocks([p])[0] for _, p in begun if p is not None])  # as the worker / one by one
+            for j, p in begun:
+                blk = None if p is None else j.pipe.complete_end(j, next(done))
                 if blk is not None and j.pipe is pipes[0]:
                     out.append(blk)
 
@@ -302,7 +306,12 @@ def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0) -> dic
 
 
 def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | None = None,
-            look: int | None = None, label: str | None = None, window: int = 3) -> None:
+            look: int | None = None, label: str | None = None, window: int = 3, stream_window: int | None = None,
+            naive: bool = True) -> None:
+    """``cfg.streams`` streams through a real worker in this process (a thread) over loopback sockets, at the
+    performer's rate in windows of ``window`` source frames: socket latency and all-in latency (played by a
+    60 Hz paced client); beside the naive worker unless ``naive`` is False (its column then empty).
+    ``stream_window``: the worker's ``WorkerConfig.stream_window`` (default its own)."""
     from morphostyle.protocol.client import Client
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
@@ -316,8 +325,9 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
     look = cfg.lookahead if look is None else look
     frames = int(secs * fps)
     res = {}
-    for name, batch, cache in (("ours", 32, True), ("naive", 1, False)):
-        w = Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub=None, max_batch=batch, cache_styles=cache),
+    extra = {} if stream_window is None else {"stream_window": stream_window}
+    for name, batch, cache in (("ours", 32, True), ("naive", 1, False))[: 2 if naive else 1]:
+        w = Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub=None, max_batch=batch, cache_styles=cache, **extra),
                    log=JsonLog(stream=None)).run_in_thread()
         c = Client(w.endpoint, timeout=60)
         walks = [synthetic_walk(frames, fps=fps, phase0=0.1 * i) for i in range(n)]
@@ -379,18 +389,23 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
         res[name] = (np.percentile(lat, 50), np.percentile(lat, 99), intact and stats_ok, behind,
                      np.percentile(allin, 50) if allin else float("nan"),
                      np.percentile(allin, 99) if allin else float("nan"))
-    (o50, o99, ok, behind, a50, a99), (n50, n99, nok, _, b50, b99) = res["ours"], res["naive"]
+    nan = float("nan")
+    (o50, o99, ok, behind, a50, a99) = res["ours"]
+    (n50, n99, nok, _, b50, b99) = res.get("naive", (nan, nan, None, nan, nan, nan))
     if mode == "chunk" and not ok:
         report.ok = False
     what = label or f"{mode} mode"
     if mode == "stream":
         what += f" (hop {hop}, lookahead {look}, windows of {window} source frames)"
     note = f"{n} streams x {secs:g} s at 30 fps; no drop/reorder: {ok} (naive {nok}); sender lag {behind:.2f} s"
-    report.add(f"end-to-end latency p50, {what}", o50 * 1e3, n50 * 1e3, "ms", note)
-    report.add(f"end-to-end latency p99, {what}", o99 * 1e3, n99 * 1e3, "ms", "")
+    def ms(x: float) -> float | None:  # the naive column, if it ran
+        return x * 1e3 if naive else None
+
+    report.add(f"end-to-end latency p50, {what}", o50 * 1e3, ms(n50), "ms", note)
+    report.add(f"end-to-end latency p99, {what}", o99 * 1e3, ms(n99), "ms", "")
     report.add(f"all-in latency p50 (source frame sent -> played by a 60 Hz paced client), {what}", a50 * 1e3,
-               b50 * 1e3, "ms", f"algorithmic part: {(hop + look) / 20 * 1000 if mode == 'stream' else 9800:.0f} ms")
-    report.add(f"all-in latency p99, {what}", a99 * 1e3, b99 * 1e3, "ms", "")
+               ms(b50), "ms", f"algorithmic part: {(hop + look) / 20 * 1000 if mode == 'stream' else 9800:.0f} ms")
+    report.add(f"all-in latency p99, {what}", a99 * 1e3, ms(b99), "ms", "")
 
 
 def rss_mib(pid: int | str = "self") -> float:

@@ -35,8 +35,8 @@ class WorkerConfig:
     cache_styles: bool = True  # False: recompute a reference style code for every window (naive baseline)
     overlap: int = 32  # chunk mode: rows shared by consecutive 196-row windows, cross-faded (a multiple of 4)
     past_context: int = 64  # canonical frames before a window used for its feature extraction (not stylised)
-    stream_window: int = STREAM_WINDOW  # stream mode: feature rows a window spans (at least hop + lookahead); the forward
-    #                             pass, the features and so a live stream's cost per hop scale with it
+    stream_window: int = STREAM_WINDOW  # stream mode: feature rows a window spans (at least hop + lookahead);
+    #                                     the forward pass, the features and a live stream's cost per hop scale with it
     root: str = "source"  # where a stream's output root goes: "source" follows the performer, "model" integrates
     foot_lock: bool = True  # contact-aware foot locking and the floor (model/infer/windows.FinishConfig)
     default_crossfade: int = 32  # output frames of a set_* crossfade when the client gives none

@@ -281,11 +281,17 @@ class StreamPipeline:
 
     def complete(self, job: Job, outs: list[np.ndarray]) -> Block | None:
         """A job's forward-pass outputs (one per ``runs()``) -> the frames it emits."""
+        pending = self.complete_begin(job, outs)
+        return None if pending is None else self.complete_end(job, W.finish_blocks([pending])[0])
+
+    def complete_begin(self, job: Job, outs: list[np.ndarray]) -> W.PendingBlock | None:
+        """``complete`` up to the finishing steps many streams run in one call (``windows.finish_blocks``):
+        the job's block, or None if it emits no frame. Call ``complete_end`` with the result, in job order."""
         assert job.index == self.jobs_done, "jobs of a stream complete in order"
         self.jobs_done += 1
         skeleton = job.params.body.skeleton
         if not outs:  # the last frame alone
-            return self._block(self.finisher.last_frame(skeleton, self._reference(1)), job)
+            return self.finisher.prepare_last(skeleton, self._reference(1))
         out = outs[0].astype(np.float64) if job.weights is None else W.mix(outs[0], outs[1], job.weights)  # (W, 263)
         rows = self.crossfade.rows(job.span, out)  # (N, 263)
         reference = self._reference(len(rows) + int(job.final))  # (N [+1], 3) or None
@@ -296,7 +302,11 @@ class StreamPipeline:
         w = np.ones(len(rows)) if job.weights is None else job.weights[job.emit_from - job.start :][: len(rows)]
         old_len = (job.fade.old.body if job.weights is not None else job.params.body).skeleton.bone_lengths
         lengths = W.mix(np.broadcast_to(old_len, (len(rows), NUM_JOINTS)), skeleton.bone_lengths, w)  # (N, 22)
-        return self._block(self.finisher.block(rows, lengths, skeleton, job.final, reference, contacts), job)
+        return self.finisher.prepare(rows, lengths, skeleton, job.final, reference, contacts)
+
+    def complete_end(self, job: Job, done: W.Finished) -> Block:
+        """The finished frames of ``complete_begin``'s block -> the job's ``Block``."""
+        return self._block(done, job)
 
     def _reference(self, n: int) -> np.ndarray | None:
         """The performer's root for the next n output frames, in the output's world (positions streams)."""

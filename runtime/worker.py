@@ -36,7 +36,7 @@ import zmq
 
 from morphostyle.canonical import BETA_DIM, FPS
 from morphostyle.model.infer.stylizer import Stylizer
-from morphostyle.model.infer.windows import FinishConfig
+from morphostyle.model.infer.windows import FinishConfig, FinishError, finish_blocks
 from morphostyle.motion.rigs import BUILTIN_RIGS
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.codec import Sequencer, decode, encode, encode_pub, error_from, error_reply
@@ -635,17 +635,31 @@ class Worker:
         by_job: dict[int, list[np.ndarray]] = {}
         for job, out in zip(owners, outs, strict=True):
             by_job.setdefault(id(job), []).append(out)
-        for job in sorted(ok, key=self._backlog):  # light connections' frames first (stable: a stream's in order)
+        todo = []  # (stream, job, its block or None), light connections' first (stable: a stream's in order)
+        for job in sorted(ok, key=self._backlog):
             if job.cancelled:
                 continue
             s = self.streams.get(job.pipe.stream)
             if s is None or s.pipe is not job.pipe:
                 continue
             try:
-                block = job.pipe.complete(job, by_job.get(id(job), []))
-                if block is not None:
-                    self._send_block(s, block, start, end)
-            except Exception as exc:  # e.g. a hostile source whose output is not finite
+                todo.append((s, job, job.pipe.complete_begin(job, by_job.get(id(job), []))))
+            except Exception as exc:  # one stream's bad data must not stop the others
+                self._fail(job, exc)
+        pending = [p for _, _, p in todo if p is not None]
+        finished = iter(finish_blocks(pending, return_exceptions=True))  # every stream's block in one call
+        failed: set[int] = set()
+        for s, job, p in todo:
+            done = next(finished) if p is not None else None
+            if id(job.pipe) in failed or s.pipe is not job.pipe or self.streams.get(s.sid) is not s:
+                continue  # the stream failed on an earlier block of this batch
+            try:
+                if isinstance(done, Exception):
+                    raise done  # e.g. a hostile source whose output is not finite
+                if done is not None:
+                    self._send_block(s, job.pipe.complete_end(job, done), start, end)
+            except Exception as exc:
+                failed.add(id(job.pipe))
                 self._fail(job, exc)
                 continue
             if job.final:
@@ -678,6 +692,8 @@ class Worker:
             return
         if isinstance(exc, ProtocolError):
             err = error_reply(exc.code, exc.detail[:300], fatal=True, stream=s.sid)
+        elif isinstance(exc, FinishError):  # the stream's own motion (not the worker) is at fault
+            err = error_reply(E.INPUT_MISMATCH, f"stream {s.sid!r}: {exc}"[:300], fatal=True, stream=s.sid)
         else:
             err = error_reply(E.INTERNAL, f"stream {s.sid!r} failed computing its frames (the worker's log has the "
                               "details)",

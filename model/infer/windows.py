@@ -36,6 +36,10 @@ The steps, each its own function or class, in the order the motion goes through 
    locking on that floor (contacts from the decoded rows, or from the input's, ``contacts``), with
    two-bone IK of the legs that keeps the bone lengths; after d, the toes' rotations are levelled so
    the feet's End Sites point forward along the floor (``level_toes``).
+   Many streams' blocks finish in one call (``finish_blocks``, what the worker does with a batch): each
+   stream's stateful steps (floor, root tracking, rest fit, foot locking) run per stream, the stateless
+   ones (exact bones, the rigid body, IK, toes, FK) on all their frames at once with a rest per frame,
+   so a block's frames do not depend on the other streams'; ``Finisher.block`` is a call of one.
 4. Offline only (``place_on_floor``): a whole clip is moved so that its lowest joint over all its
    frames is at y = 0, which a live stream cannot know in advance.
 
@@ -213,11 +217,17 @@ def solve_rotations(positions: np.ndarray, rest: Skeleton) -> np.ndarray:
     return qnormalize(inverse_kinematics(positions, rest))
 
 
-def pose(rotations: np.ndarray, root: np.ndarray, rest_dirs: Skeleton, lengths: np.ndarray) -> np.ndarray:
-    """FK of rotations (N, 22, 4) from root positions (N, 3) on ``rest_dirs``'s bone directions with
-    per-frame lengths (N, 22) -> joint positions (N, 22, 3)."""
-    unit = rest_dirs.offsets / np.maximum(rest_dirs.bone_lengths, 1e-12)[:, None]  # (22, 3)
-    offsets = unit[None] * lengths[:, :, None]  # (N, 22, 3) per-frame rest offsets
+def unit_directions(rest: Skeleton) -> np.ndarray:
+    """(22, 3) unit rest direction of every bone (zero for a zero-length bone)."""
+    return rest.offsets / np.maximum(rest.bone_lengths, 1e-12)[:, None]
+
+
+def pose(rotations: np.ndarray, root: np.ndarray, rest_dirs: Skeleton | np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """FK of rotations (N, 22, 4) from root positions (N, 3) on ``rest_dirs``'s bone directions (a
+    ``Skeleton``, or unit directions per frame (N, 22, 3)) with per-frame lengths (N, 22) -> joint
+    positions (N, 22, 3)."""
+    unit = unit_directions(rest_dirs) if isinstance(rest_dirs, Skeleton) else rest_dirs  # (22, 3) or (N, 22, 3)
+    offsets = unit * lengths[:, :, None]  # (N, 22, 3) per-frame rest offsets
     offsets[:, 0] = 0.0
     joints, _ = forward_kinematics(rotations, root, offsets, PARENTS)
     return joints
@@ -285,14 +295,17 @@ def reference_root(source_root: np.ndarray, frame: PerformerFrame) -> np.ndarray
     return qrot(np.broadcast_to(frame.yaw, (len(d), 4)), d)
 
 
-def level_toes(rotations: np.ndarray, root: np.ndarray, rest: Skeleton) -> np.ndarray:
+def level_toes(rotations: np.ndarray, root: np.ndarray, rest: Skeleton,
+               offsets: np.ndarray | None = None) -> np.ndarray:
     """Local rotations (N, 22, 4) with each toe turned (about its own joint, so no position moves) until
-    the direction its End Site continues (its bone's rest direction) is horizontal."""
-    _, glob = forward_kinematics(rotations, root, rest.offsets, PARENTS)  # (N, 22, 4)
+    the direction its End Site continues (its bone's rest direction) is horizontal. ``offsets`` (N, 22, 3):
+    a rest per frame (default ``rest.offsets``)."""
+    off = np.broadcast_to(rest.offsets if offsets is None else offsets, rotations.shape[:-1] + (3,))  # (N, 22, 3)
+    _, glob = forward_kinematics(rotations, root, off, PARENTS)  # (N, 22, 4)
     out = rotations.copy()
     for toe in TOES:
-        e = rest.offsets[toe] / max(float(np.linalg.norm(rest.offsets[toe])), 1e-12)  # (3,) rest direction
-        u = qrot(glob[:, toe], np.broadcast_to(e, (len(root), 3)))  # (N, 3) world End Site direction
+        e = off[:, toe] / np.maximum(np.linalg.norm(off[:, toe], axis=-1, keepdims=True), 1e-12)  # (N, 3) rest dir
+        u = qrot(glob[:, toe], e)  # (N, 3) world End Site direction
         h = u * [1.0, 0.0, 1.0]
         ok = np.linalg.norm(h, axis=-1) > 1e-6
         h[ok] /= np.linalg.norm(h[ok], axis=-1, keepdims=True)
@@ -318,6 +331,20 @@ class Finished:
         return np.angle(np.exp(-2j * self.half_yaw))
 
 
+@dataclass
+class PendingBlock:
+    """One block of one stream between its own steps and the steps many streams' blocks run in one call
+    (``finish_blocks``): recovered joints (N, 22, 3), half yaw (N,), bone lengths (N, 22), contacts (N, 4)."""
+
+    finisher: Finisher
+    pos: np.ndarray
+    half: np.ndarray
+    lengths: np.ndarray
+    skeleton: Skeleton
+    contacts: np.ndarray
+    reference: np.ndarray | None
+
+
 class Finisher:
     """One clip's or stream's finishing state (see the module docstring, step 3): the root, the
     fitted rest and the floor carry from block to block."""
@@ -340,6 +367,15 @@ class Finisher:
         ``reference`` (frames, 3): the performer's root for these frames in the output's world
         (``reference_root``), used when the config's ``root`` is "source"; ``contacts`` (N, 4): the input
         rows' foot contacts, used when its ``contacts`` is "input" (else the rows' own are used)."""
+        return finish_blocks([self.prepare(rows, lengths, skeleton, final, reference, contacts)])[0]
+
+    def last_frame(self, skeleton: Skeleton, reference: np.ndarray | None = None) -> Finished:
+        """Only the frame after the last row (every row went out already in earlier blocks)."""
+        return finish_blocks([self.prepare_last(skeleton, reference)])[0]
+
+    def prepare(self, rows: np.ndarray, lengths: np.ndarray, skeleton: Skeleton, final: bool,
+                reference: np.ndarray | None = None, contacts: np.ndarray | None = None) -> PendingBlock:
+        """``block`` up to the steps ``finish_blocks`` runs: the root (step a) and the block's frames."""
         pos, half, self.root_state = recover_block(rows, self.root_state)  # (N, 22, 3), (N,)
         self.last = (pos[-1].copy(), rows[-1].copy(), float(half[-1]), lengths[-1].copy())
         c = np.asarray(rows[:, -4:] if contacts is None or self.cfg.contacts == "output" else contacts, np.float64)
@@ -350,39 +386,163 @@ class Finisher:
             half = np.concatenate([half, [h]])
             lengths = np.concatenate([lengths, lengths[-1:]])
             c = np.concatenate([c, c[-1:]])
-        return self._finish(pos, half, lengths, skeleton, c, reference)
+        return PendingBlock(self, pos, half, np.asarray(lengths, np.float64), skeleton, c, reference)
 
-    def last_frame(self, skeleton: Skeleton, reference: np.ndarray | None = None) -> Finished:
-        """Only the frame after the last row (every row went out already in earlier blocks)."""
+    def prepare_last(self, skeleton: Skeleton, reference: np.ndarray | None = None) -> PendingBlock:
+        """``last_frame`` up to the steps ``finish_blocks`` runs."""
         assert self.last is not None, "last_frame needs an earlier block"
         pos, row, half, lengths = self.last
         extra, h = extra_frame(pos, row, half)
-        return self._finish(extra[None], np.array([h]), lengths[None], skeleton, self.last_contacts[None], reference)
+        return PendingBlock(self, extra[None], np.array([h]), np.asarray(lengths, np.float64)[None], skeleton,
+                            self.last_contacts[None], reference)
 
-    def _finish(self, pos: np.ndarray, half: np.ndarray, lengths: np.ndarray, skeleton: Skeleton,
-                contacts: np.ndarray, reference: np.ndarray | None) -> Finished:
-        cfg = self.cfg
-        pos = exact_bones(pos, lengths)  # (N, 22, 3)
+    def _track(self, pos: np.ndarray, b: PendingBlock) -> tuple[np.ndarray, Skeleton]:
+        """This stream's steps after exact bones: the floor, root tracking and the fitted rest."""
         if self.floor is None:
             self.floor = float(pos[..., 1].min())
-        if cfg.root == "source" and reference is not None:
-            pos = self.tracker.process(pos, reference[: len(pos)])  # (N, 22, 3), horizontal only
+        if self.cfg.root == "source" and b.reference is not None:
+            pos = self.tracker.process(pos, b.reference[: len(pos)])  # (N, 22, 3), horizontal only
         if self.rest_dirs is None:
-            self.rest_dirs = fit_branch_rest(pos, skeleton)
-        rest = self.rest_dirs.with_bone_lengths(skeleton.bone_lengths)
-        if cfg.foot_lock:
-            if self.locker is None:
-                self.locker = FootLocker(skeleton.bone_lengths, replace(cfg.lock, floor=self.floor))
-            # lock the feet of the rigid body FK will draw (branch joints such as the hips made rigid), so
-            # that FK after the final IK puts the locked feet exactly where they were locked
-            pos = rigid_positions(pos, rest, lengths)  # (N, 22, 3): FK(IK(pos)), computed directly
-            pos = self.locker.process(pos, contacts, lengths)  # (N, 22, 3), leg bones exact
-        rot = solve_rotations(pos, rest)  # (N, 22, 4)
-        root = pos[:, 0].copy()  # (N, 3)
-        root[:, 1] -= self.floor
-        if cfg.level_toes:
-            rot = level_toes(rot, root, rest)
-        return Finished(pose(rot, root, self.rest_dirs, lengths), rot, root, half, rest)
+            self.rest_dirs = fit_branch_rest(pos, b.skeleton)
+        return pos, self.rest_dirs.with_bone_lengths(b.skeleton.bone_lengths)
+
+    def _lock(self, pos: np.ndarray, b: PendingBlock) -> np.ndarray:
+        """This stream's foot locking of its rigid body (``pos``, FK(IK) already)."""
+        if self.locker is None:
+            self.locker = FootLocker(b.skeleton.bone_lengths, replace(self.cfg.lock, floor=self.floor))
+        return self.locker.process(pos, b.contacts, b.lengths)  # (N, 22, 3), leg bones exact
+
+
+class FinishError(ValueError):
+    """A stream's block could not be finished (its motion is not finite): that stream alone fails."""
+
+
+def _finite(pos: np.ndarray) -> np.ndarray:
+    if not np.isfinite(pos).all():
+        raise FinishError("the stylised motion is not finite (check the input's units, scale and rig)")
+    return pos
+
+
+def finish_blocks(blocks: Sequence[PendingBlock], return_exceptions: bool = False) -> list:
+    """Finish many streams' blocks (``Finisher.prepare``) at once -> one ``Finished`` per block, in order.
+
+    Each stream's own steps (floor, root tracking, rest fit, foot locking) run per stream, in block
+    order; the stateless ones (exact bones, the rigid body before locking, IK, toe levelling, FK) run on
+    every block's frames in one call, each frame on its own rest (``offsets`` per frame), so a block's
+    result does not depend on the others. Blocks of one stream finish in order: the k-th block of every
+    stream goes in the k-th call. With ``return_exceptions`` a stream whose block fails gets its exception
+    in its place (and so do its later blocks); the others finish. Else the first failure is raised."""
+    out: list = [None] * len(blocks)
+    waves: list[list[int]] = []
+    seen: dict[int, int] = {}
+    for i, b in enumerate(blocks):
+        k = seen.get(id(b.finisher), 0)
+        seen[id(b.finisher)] = k + 1
+        if k == len(waves):
+            waves.append([])
+        waves[k].append(i)
+    failed: dict[int, BaseException] = {}
+    for wave in waves:
+        todo = []
+        for i in wave:
+            if id(blocks[i].finisher) in failed:
+                out[i] = failed[id(blocks[i].finisher)]
+            else:
+                todo.append(i)
+        for i, res in zip(todo, _finish_wave([blocks[i] for i in todo]), strict=True):
+            out[i] = res
+            if isinstance(res, BaseException):
+                failed[id(blocks[i].finisher)] = res
+    if not return_exceptions:
+        for res in out:
+            if isinstance(res, BaseException):
+                raise res
+    return out
+
+
+def _cat(parts: list[np.ndarray]) -> np.ndarray:
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def _split(a: np.ndarray, sizes: list[int]) -> list[np.ndarray]:
+    return [a] if len(sizes) == 1 else np.split(a, np.cumsum(sizes)[:-1])
+
+
+def _per_frame(parts: list[np.ndarray], sizes: list[int]) -> np.ndarray:
+    """One (22, 3) array per block -> (sum of sizes, 22, 3), each repeated over its block's frames."""
+    return _cat([np.broadcast_to(p, (n,) + p.shape) for p, n in zip(parts, sizes, strict=True)])
+
+
+def _finish_wave(bs: list[PendingBlock]) -> list:
+    """At most one block per stream: ``finish_blocks``'s steps, in order (the module docstring, step 3)."""
+    res: list = [None] * len(bs)
+    if not bs:
+        return res
+    sizes = [len(b.pos) for b in bs]
+    pos = _split(exact_bones(_cat([b.pos for b in bs]), _cat([b.lengths for b in bs])), sizes)  # b: (N_i, 22, 3)
+    rests: list[Skeleton | None] = [None] * len(bs)
+    for i, b in enumerate(bs):  # each stream's floor, root tracking, fitted rest
+        try:
+            pos[i], rests[i] = b.finisher._track(_finite(pos[i]), b)
+        except Exception as exc:
+            res[i] = exc
+    # frames of streams whose rests share a tree and its zero-length bones run together
+    groups: dict[bytes, list[int]] = {}
+    for i, r in enumerate(rests):
+        if res[i] is None:
+            key = np.packbits(r.bone_lengths > 1e-9).tobytes() + np.asarray(r.parents, np.int16).tobytes()
+            groups.setdefault(key, []).append(i)
+    for idx in groups.values():
+        _finish_group(bs, idx, pos, rests, res)
+    return res
+
+
+def _run_group(idx: list[int], res: list, fn) -> None:
+    """``fn()`` for blocks ``idx`` together; if it fails, each of them gets the exception."""
+    try:
+        fn()
+    except Exception as exc:
+        for i in idx:
+            if res[i] is None:
+                res[i] = exc
+
+
+def _finish_group(bs: list[PendingBlock], idx: list[int], pos: list, rests: list, res: list) -> None:
+    """The rigid body and foot locking (streams that lock), then IK, toes and FK, for blocks ``idx``."""
+    lock = [i for i in idx if bs[i].finisher.cfg.foot_lock]
+    if lock:
+        def rigid() -> None:
+            sizes = [len(pos[i]) for i in lock]
+            got = rigid_positions(_cat([pos[i] for i in lock]), rests[lock[0]], _cat([bs[i].lengths for i in lock]),
+                                  offsets=_per_frame([rests[i].offsets for i in lock], sizes))  # (M, 22, 3)
+            for i, p in zip(lock, _split(got, sizes), strict=True):
+                pos[i] = p
+        _run_group(lock, res, rigid)
+        for i in lock:  # foot locking: each stream's own state, frame by frame
+            if res[i] is None:
+                try:
+                    pos[i] = _finite(bs[i].finisher._lock(pos[i], bs[i]))
+                except Exception as exc:
+                    res[i] = exc
+    idx = [i for i in idx if res[i] is None]
+    if not idx:
+        return
+
+    def solve() -> None:
+        sizes = [len(pos[i]) for i in idx]
+        off = _per_frame([rests[i].offsets for i in idx], sizes)  # (M, 22, 3)
+        p = _cat([pos[i] for i in idx])  # (M, 22, 3)
+        rot = qnormalize(inverse_kinematics(p, rests[idx[0]], offsets=off))  # (M, 22, 4)
+        root = p[:, 0].copy()  # (M, 3)
+        root[:, 1] -= np.repeat([bs[i].finisher.floor for i in idx], sizes)
+        toes = np.repeat([bs[i].finisher.cfg.level_toes for i in idx], sizes)  # (M,)
+        if toes.any():
+            rot[toes] = level_toes(rot[toes], root[toes], rests[idx[0]], offsets=off[toes])
+        unit = _per_frame([unit_directions(bs[i].finisher.rest_dirs) for i in idx], sizes)  # (M, 22, 3)
+        joints = pose(rot, root, unit, _cat([bs[i].lengths for i in idx]))  # (M, 22, 3)
+        for i, j, r, rt in zip(idx, _split(joints, sizes), _split(rot, sizes), _split(root, sizes), strict=True):
+            res[i] = Finished(j, r, rt, bs[i].half, rests[i])
+    _run_group(idx, res, solve)
 
 
 # ----------------------------------------------------------------------------- 4. whole clips

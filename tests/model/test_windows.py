@@ -48,3 +48,60 @@ def test_a_clip_finished_window_by_window():
     # one root trajectory: block-wise recovery is the whole-clip recovery
     whole = F.recover_all_frames(feats)[:, 0, [0, 2]]
     assert np.abs(done.root[:, [0, 2]] - whole).max() < 1e-9
+
+
+def test_many_streams_finished_together_equal_each_alone_and_a_broken_one_fails_alone():
+    """``finish_blocks`` (the worker finishes a batch's blocks in one call) equals finishing each stream
+    on its own, block after block: other bodies, configs without foot locking or toe levelling, the
+    performer's root, two blocks of one stream in one call; a stream whose rows are not finite fails
+    alone (its later block too) and leaves the others' state and frames as they would be without it."""
+    from tests_helpers import synthetic_walk
+
+    sk = canonical_skeleton()
+    walk = synthetic_walk(200)
+    feats = F.extract_features(walk)  # (199, 263)
+    ref = walk[:, 0]  # (200, 3) a performer's root
+    setups = [(sk, W.FinishConfig(), None), (sk.with_bone_lengths(sk.bone_lengths * 1.3), W.FinishConfig(), None),
+              (sk.with_bone_lengths(sk.bone_lengths * 0.7), W.FinishConfig(foot_lock=False, level_toes=False), None),
+              (sk, W.FinishConfig(root="source"), ref)]
+    blocks = [(0, 40), (40, 44), (44, 48), (48, 90)]  # (first row, end row) of each block
+
+    def args(k, a, b, final=False):
+        skel = setups[k][0]
+        r = None if setups[k][2] is None else setups[k][2][a:]
+        return feats[a:b], np.broadcast_to(skel.bone_lengths, (b - a, 22)).copy(), skel, final, r
+
+    alone = []
+    for k, (_, cfg, _) in enumerate(setups):
+        fin = W.Finisher(cfg)
+        alone.append([fin.block(*args(k, a, b)) for a, b in blocks])
+    fins = [W.Finisher(cfg) for _, cfg, _ in setups]
+    broken = W.Finisher(W.FinishConfig())
+    bad = feats[:48].copy()
+    bad[20:, 5] = np.nan
+    got = [[] for _ in setups]
+    for j in (0, 2):  # two calls of two blocks per stream each, the broken stream in the middle
+        pend, owner = [], []
+        for k in range(len(setups)):
+            for a, b in blocks[j : j + 2]:
+                pend.append(fins[k].prepare(*args(k, a, b)))
+                owner.append(k)
+            if k == 1:
+                for a, b in blocks[j : j + 2]:
+                    if b <= len(bad):
+                        pend.append(broken.prepare(bad[a:b], np.broadcast_to(sk.bone_lengths, (b - a, 22)).copy(), sk,
+                                                   False))
+                        owner.append(-1)
+        res = W.finish_blocks(pend, return_exceptions=True)
+        for k, r in zip(owner, res, strict=True):
+            if k < 0:  # rows 20.. are NaN: its first block fails, and every later one with it
+                assert isinstance(r, W.FinishError)
+            else:
+                got[k].append(r)
+    for k in range(len(setups)):
+        for one, many in zip(alone[k], got[k], strict=True):
+            for f in ("positions", "rotations", "root", "half_yaw"):
+                assert np.allclose(getattr(one, f), getattr(many, f), atol=1e-12, rtol=0), (k, f)
+    with pytest.raises(W.FinishError):
+        W.finish_blocks([W.Finisher().prepare(bad[20:40], np.broadcast_to(sk.bone_lengths, (20, 22)).copy(), sk,
+                                              False)])

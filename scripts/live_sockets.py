@@ -1,0 +1,70 @@
+"""Live streams through a real worker at several (hop, lookahead, stream window), side by side (issue "Live").
+
+    python scripts/live_sockets.py [--streams 10] [--seconds 10] [--combos 4/2/64 4/2/196 2/0/64] [--json OUT]
+
+Each combo is ``hop/lookahead/window`` (window: the worker's ``--stream-window``, feature rows). For each, one
+run of ``runtime.bench.sockets`` (``--streams`` stream-mode streams of a 30 fps synthetic walk, sent at the
+performer's rate in windows of ``--source-window`` source frames to a worker in this process over loopback
+sockets; the naive worker is not run): socket latency and the all-in latency a 60 Hz paced client sees
+(from the wall-clock send of a source frame to the play-out of its output frame), and whether every frame of
+every stream arrived in order. Combos run one after the other in one process, in the order given; repeat a
+combo to see the run-to-run spread. Prints a Markdown table; ``--json`` writes the rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--streams", type=int, default=10, help="concurrent live streams (default 10)")
+    ap.add_argument("--seconds", type=float, default=10.0, help="seconds of motion per stream (default 10)")
+    ap.add_argument("--combos", nargs="*", default=["4/2/196", "4/2/64", "2/0/64"],
+                    help="hop/lookahead/window triples (default: 4/2/196 4/2/64 2/0/64)")
+    ap.add_argument("--source-window", type=int, default=1, help="source frames per window message (default 1)")
+    ap.add_argument("--weights", default=None, help="checkpoint folder (default: the shipped weights)")
+    ap.add_argument("--json", default=None, help="also write the rows here")
+    args = ap.parse_args(argv)
+    try:
+        combos = [tuple(int(x) for x in c.split("/")) for c in args.combos]
+        assert all(len(c) == 3 and c[0] >= 1 and c[1] >= 0 and 8 <= c[2] <= 196 for c in combos)
+    except (ValueError, AssertionError):
+        ap.error("--combos takes hop/lookahead/window triples such as 4/2/64 (hop >= 1, window in [8, 196])")
+    if not 1 <= args.streams <= 64 or not 1.0 <= args.seconds <= 600 or not 1 <= args.source_window <= 30:
+        ap.error("--streams in [1, 64], --seconds in [1, 600], --source-window in [1, 30]")
+    import torch
+
+    from morphostyle.runtime.bench import BenchConfig, BenchReport, _stylizer, sockets
+
+    torch.set_num_threads(1)
+    st = _stylizer("cpu", args.weights)
+    rows = []
+    print("| hop / lookahead | window | socket p50 / p99 | all-in p50 / p99 | algorithmic | frames intact |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for hop, look, win in combos:
+        report = BenchReport()
+        sockets(st, report, BenchConfig(streams=args.streams, seconds=args.seconds), "stream", hop, look,
+                "live", args.source_window, stream_window=win, naive=False)
+        r = {x["what"].split(",")[0].split(" (")[0]: x for x in report.rows}
+        row = {"hop": hop, "lookahead": look, "window": win, "streams": args.streams, "seconds": args.seconds,
+               "source_window": args.source_window,
+               "socket_p50_ms": round(r["end-to-end latency p50"]["ours"], 1),
+               "socket_p99_ms": round(r["end-to-end latency p99"]["ours"], 1),
+               "allin_p50_ms": round(r["all-in latency p50"]["ours"], 1),
+               "allin_p99_ms": round(r["all-in latency p99"]["ours"], 1),
+               "algorithmic_ms": (hop + look) * 50, "note": report.rows[0]["note"]}
+        rows.append(row)
+        intact = "no drop/reorder: True" in row["note"]
+        print(f"| {hop} / {look} | {win} | {row['socket_p50_ms']:.0f} / {row['socket_p99_ms']:.0f} ms | "
+              f"{row['allin_p50_ms']:.0f} / {row['allin_p99_ms']:.0f} ms | {row['algorithmic_ms']} ms | {intact} |",
+              flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
