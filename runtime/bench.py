@@ -307,11 +307,13 @@ def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0) -> dic
 
 def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | None = None,
             look: int | None = None, label: str | None = None, window: int = 3, stream_window: int | None = None,
-            naive: bool = True) -> None:
+            naive: bool = True, endpoint: str | None = None) -> None:
     """``cfg.streams`` streams through a real worker in this process (a thread) over loopback sockets, at the
     performer's rate in windows of ``window`` source frames: socket latency and all-in latency (played by a
     60 Hz paced client); beside the naive worker unless ``naive`` is False (its column then empty).
-    ``stream_window``: the worker's ``WorkerConfig.stream_window`` (default its own)."""
+    ``stream_window``: the worker's ``WorkerConfig.stream_window`` (default its own). ``endpoint``: a worker
+    already running elsewhere (e.g. ``morphostyle serve`` in its own process) instead of one in this process;
+    the naive worker is then not run."""
     from morphostyle.protocol.client import Client
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
@@ -326,10 +328,12 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
     frames = int(secs * fps)
     res = {}
     extra = {} if stream_window is None else {"stream_window": stream_window}
+    naive = naive and endpoint is None
     for name, batch, cache in (("ours", 32, True), ("naive", 1, False))[: 2 if naive else 1]:
-        w = Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub=None, max_batch=batch, cache_styles=cache, **extra),
-                   log=JsonLog(stream=None)).run_in_thread()
-        c = Client(w.endpoint, timeout=60)
+        w = None if endpoint else Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub=None, max_batch=batch,
+                                                          cache_styles=cache, **extra),
+                                         log=JsonLog(stream=None)).run_in_thread()
+        c = Client(endpoint or w.endpoint, timeout=60)
         walks = [synthetic_walk(frames, fps=fps, phase0=0.1 * i) for i in range(n)]
         refstyle = m.Style(kind="reference", positions=synthetic_walk(90, fps=30.0, phase0=1.0), fps=30.0)
         kw = {"mode": mode, "hop": hop, "lookahead": look} if mode == "stream" else {}
@@ -384,8 +388,9 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
                     if int(fi) in play and int(src) // window < len(sends[sid]):
                         allin.append(play[int(fi)] + mono_off - sends[sid][int(src) // window])
         c.close()
-        w.stop()
-        w.join()
+        if w is not None:
+            w.stop()
+            w.join()
         res[name] = (np.percentile(lat, 50), np.percentile(lat, 99), intact and stats_ok, behind,
                      np.percentile(allin, 50) if allin else float("nan"),
                      np.percentile(allin, 99) if allin else float("nan"))

@@ -7,8 +7,10 @@ run of ``runtime.bench.sockets`` (``--streams`` stream-mode streams of a 30 fps 
 performer's rate in windows of ``--source-window`` source frames to a worker in this process over loopback
 sockets; the naive worker is not run): socket latency and the all-in latency a 60 Hz paced client sees
 (from the wall-clock send of a source frame to the play-out of its output frame), and whether every frame of
-every stream arrived in order. Combos run one after the other in one process, in the order given; repeat a
-combo to see the run-to-run spread. Prints a Markdown table; ``--json`` writes the rows.
+every stream arrived in order. With ``--process`` the worker is ``morphostyle serve --threads 1
+--stream-window W`` in its own process (as deployed: it does not share this process's interpreter lock with
+the clients), one per combo. Combos run one after the other, in the order given; repeat a combo to see the
+run-to-run spread. Prints a Markdown table; ``--json`` writes the rows.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--source-window", type=int, default=1, help="source frames per window message (default 1)")
     ap.add_argument("--weights", default=None, help="checkpoint folder (default: the shipped weights)")
     ap.add_argument("--json", default=None, help="also write the rows here")
+    ap.add_argument("--process", action="store_true", help="run each worker as its own morphostyle serve process")
     args = ap.parse_args(argv)
     try:
         combos = [tuple(int(x) for x in c.split("/")) for c in args.combos]
@@ -38,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from morphostyle.runtime.bench import BenchConfig, BenchReport, _stylizer, sockets
+    from morphostyle.runtime.cluster_bench import free_port, start_process, stop_processes
 
     torch.set_num_threads(1)
     st = _stylizer("cpu", args.weights)
@@ -46,10 +50,20 @@ def main(argv: list[str] | None = None) -> int:
     print("| --- | --- | --- | --- | --- | --- |")
     for hop, look, win in combos:
         report = BenchReport()
-        sockets(st, report, BenchConfig(streams=args.streams, seconds=args.seconds), "stream", hop, look,
-                "live", args.source_window, stream_window=win, naive=False)
+        procs, endpoint = [], None
+        if args.process:
+            serve = ["serve", "--bind", f"tcp://127.0.0.1:{free_port()}", "--no-pub", "--threads", "1",
+                     "--stream-window", str(win)] + (["--weights", args.weights] if args.weights else [])
+            proc, line = start_process(serve)
+            procs, endpoint = [proc], line["endpoint"]
+        try:
+            sockets(st, report, BenchConfig(streams=args.streams, seconds=args.seconds), "stream", hop, look,
+                    "live", args.source_window, stream_window=win, naive=False, endpoint=endpoint)
+        finally:
+            stop_processes(procs)
         r = {x["what"].split(",")[0].split(" (")[0]: x for x in report.rows}
         row = {"hop": hop, "lookahead": look, "window": win, "streams": args.streams, "seconds": args.seconds,
+               "worker": "own process" if args.process else "thread of this process",
                "source_window": args.source_window,
                "socket_p50_ms": round(r["end-to-end latency p50"]["ours"], 1),
                "socket_p99_ms": round(r["end-to-end latency p99"]["ours"], 1),

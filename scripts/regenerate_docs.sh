@@ -8,7 +8,7 @@
 #   bash scripts/regenerate_docs.sh            # everything
 #   NO_BENCH=1 bash scripts/regenerate_docs.sh # all but the benchmark
 #
-# The variants in model/weights/film-tune-p4/ and model/weights/v1/ (the paper design, the frozen-decoder FiLM branch, the branch of
+# The variants in model/weights/v1/ (the paper design, the frozen-decoder FiLM branch, the branch of
 # 2026-12-21 on the first backbone, the ablations and sweeps) are rows of the report. Text that quotes the
 # numbers (README.md, docs/model.md, docs/feet.md) is edited by hand from these outputs.
 set -euo pipefail
@@ -19,8 +19,6 @@ V1=model/weights/v1
 ABL=(--ablations "$V1/ablations" --ablations "$V1/sweeps" --ablation "paper-design=$V1/paper-design"
      --ablation "frozen-decoder-film=$V1/film")
 [ -d "$V1/film-tune" ] && ABL+=(--ablation "film-tune-v1=$V1/film-tune")
-# the branch shipped before the current one, on the same backbone
-[ -d model/weights/film-tune-p4 ] && ABL+=(--ablation "film-tune-p4=model/weights/film-tune-p4")
 $PY -m morphostyle.cli eval --report docs "${ABL[@]}" --no-progress
 $PY scripts/feet_report.py
 $PY scripts/render_results.py
