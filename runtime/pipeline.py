@@ -154,6 +154,7 @@ class StreamPipeline:
         self.jobs_done = 0
         self.flushed = False
         self.out_next = 0  # next output frame index
+        self.begun_next = 0  # next output frame of the blocks begun (complete_begin), ahead of out_next in a batch
         self.crossfade = W.TailCrossFade()  # rows the last job computed beyond what it emitted
         self.finisher = W.Finisher(finish)  # root, fitted rest, floor, foot locks, root tracking, block to block
         self.frame0: W.PerformerFrame | None = None  # the output world seen from the performer's
@@ -291,7 +292,9 @@ class StreamPipeline:
         self.jobs_done += 1
         skeleton = job.params.body.skeleton
         if not outs:  # the last frame alone
-            return self.finisher.prepare_last(skeleton, self._reference(1))
+            pending = self.finisher.prepare_last(skeleton, self._reference(1))
+            self.begun_next += 1
+            return pending
         out = outs[0].astype(np.float64) if job.weights is None else W.mix(outs[0], outs[1], job.weights)  # (W, 263)
         rows = self.crossfade.rows(job.span, out)  # (N, 263)
         reference = self._reference(len(rows) + int(job.final))  # (N [+1], 3) or None
@@ -302,6 +305,7 @@ class StreamPipeline:
         w = np.ones(len(rows)) if job.weights is None else job.weights[job.emit_from - job.start :][: len(rows)]
         old_len = (job.fade.old.body if job.weights is not None else job.params.body).skeleton.bone_lengths
         lengths = W.mix(np.broadcast_to(old_len, (len(rows), NUM_JOINTS)), skeleton.bone_lengths, w)  # (N, 22)
+        self.begun_next += len(rows) + int(job.final)
         return self.finisher.prepare(rows, lengths, skeleton, job.final, reference, contacts)
 
     def complete_end(self, job: Job, done: W.Finished) -> Block:
@@ -309,10 +313,11 @@ class StreamPipeline:
         return self._block(done, job)
 
     def _reference(self, n: int) -> np.ndarray | None:
-        """The performer's root for the next n output frames, in the output's world (positions streams)."""
+        """The performer's root for the next n output frames of the blocks begun, in the output's world
+        (positions streams)."""
         if self.input_kind != "positions" or self.frame0 is None:
             return None
-        a = self.out_next - self._buf_start
+        a = self.begun_next - self._buf_start
         root = self._buf[max(a, 0) : a + n, 0]  # (<= n, 3)
         if len(root) < n:  # the stream's very last frame: hold the last buffered root
             root = np.concatenate([root, np.repeat(self._buf[-1:, 0], n - len(root), axis=0)])

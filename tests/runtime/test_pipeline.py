@@ -155,6 +155,48 @@ def test_a_short_stream_window_spans_its_rows_runs_at_its_width_and_is_continuou
     assert not np.allclose(other, cat(blocks, "positions"), atol=1e-4)
 
 
+@pytest.mark.parametrize("mode", ["chunk", "stream"])
+def test_jobs_finished_together_as_the_worker_does_equal_jobs_finished_one_by_one(st, walk, mode):
+    """The worker begins every job of a batch (``complete_begin``), finishes their blocks in one call
+    (``finish_blocks``) and only then ends them: two streams, several jobs of each per batch, the root
+    following the performer (it reads the performer's root for each block's frames), equal to completing
+    each job on its own."""
+    from morphostyle.model.infer.windows import FinishConfig, finish_blocks
+
+    kw = {"mode": mode, "hop": 4, "lookahead": 2} if mode == "stream" else {}
+
+    def pipes():
+        return [StreamPipeline(f"s{i}", SourceConverter(Source(kind="canonical")), 20.0, _params(st, body=b),
+                               finish=FinishConfig(root="source"), **kw) for i, b in enumerate(("tall", "child"))]
+
+    alone = [cat(run(st, p, walk, [40] * 14)[0], "positions") for p in pipes()]
+    together, out = pipes(), [[], []]
+
+    def batch(jobs):
+        for j in jobs:
+            j.pipe.prepare(j)
+        outs = [st.stylize_windows([x[0] for x in j.runs()], [x[1].style.code() for x in j.runs()],
+                                   [x[1].body.beta for x in j.runs()], [x[1].alpha for x in j.runs()],
+                                   [j.width] * len(j.runs())) for j in jobs]
+        begun = [(j, j.pipe.complete_begin(j, o)) for j, o in zip(jobs, outs, strict=True)]
+        done = iter(finish_blocks([b for _, b in begun if b is not None]))
+        for j, b in begun:
+            if b is not None:
+                out[together.index(j.pipe)].append(j.pipe.complete_end(j, next(done)))
+
+    for first in range(0, len(walk), 40):
+        jobs = []
+        for p in together:
+            w = Window(stream=p.stream, first_frame=first, positions=walk[first : first + 40])
+            p.check(w)
+            jobs += p.feed(w, 0.0)
+        assert mode == "chunk" or len([j for j in jobs if j.pipe is together[0]]) > 1
+        batch(jobs)
+    batch([j for p in together for j in p.flush(0.0)])
+    for a, blocks in zip(alone, out, strict=True):
+        assert np.allclose(a, cat(blocks, "positions"), atol=1e-9)
+
+
 def test_heading_and_positions_follow_the_input_through_an_identity_model(st, walk):
     """With the model replaced by the identity (outputs = content features) the stream reproduces its
     input: the root path, and a heading that turns with the body's facing."""

@@ -13,6 +13,7 @@ import pytest
 from pythonosc.osc_bundle import OscBundle
 
 from morphostyle.errors import ConfigError
+from morphostyle.motion.kinematics import forward_kinematics
 from morphostyle.motion.names import NAME_SETS
 from morphostyle.motion.rotations import qmul, qrot
 from morphostyle.motion.skeleton import JOINT_NAMES, PARENTS
@@ -129,17 +130,6 @@ def test_frames_without_rest_offsets_still_rebuild_the_positions():
         assert float(np.abs(rebuild(OscBundle(dgram), HUMAN_BONES) - target).max()) < 0.01
 
 
-def chain_steps(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
-    """Per joint (22,): the root's step plus the steps of every bone vector from the root down to that joint,
-    between two frames of positions (22, 3), metres."""
-    out = np.zeros(len(PARENTS))
-    out[0] = np.linalg.norm(p1[0] - p0[0])
-    for j in range(1, len(PARENTS)):  # parents come before their children
-        q = PARENTS[j]
-        out[j] = out[q] + np.linalg.norm((p1[j] - p1[q]) - (p0[j] - p0[q]))
-    return out
-
-
 def test_paced_bridge_sends_sixty_interpolated_bundles_a_second_from_bursty_frames(st):
     """Default (paced) bridge: a stream-mode stream sends 20 fps frames in bursts of a hop; the bridge
     sends one bundle every 1/60 s, its pose interpolated between the frames around that instant."""
@@ -175,7 +165,8 @@ def test_paced_bridge_sends_sixty_interpolated_bundles_a_second_from_bursty_fram
             time.sleep(max(t0 + (i + 3) / 30.0 - time.monotonic(), 0.0))
             c.send_window("p", positions=walk[i : i + 3])
         c.close_stream("p")
-        want = collect(list(c.frames("p")))
+        frames_msgs = list(c.frames("p"))
+        want = collect(frames_msgs)
         deadline = time.monotonic() + 10
         while "p" not in bridge.finished and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -199,20 +190,32 @@ def test_paced_bridge_sends_sixty_interpolated_bundles_a_second_from_bursty_fram
     arrivals = np.array([t for t, _ in got])
     assert np.percentile(np.diff(arrivals), 95) < 0.05  # no bursts (generous: a shared machine)
     assert stats["delay_s"] <= 1.5 and stats["samples"] == len(bundles)
-    # each bundle is the worker's motion at its stream time: the frame itself where the time falls on
-    # one (1 cm, as unpaced), otherwise between its two frames. Slerped rotations are not lerped
-    # positions: each bone of a joint's chain swings on its own arc, so a joint's distance to the lerp
-    # stays within the sum of its chain's bone-vector steps (and the root's, lerped)
+    # each bundle is the worker's motion at its stream time: the frame itself where the time falls on one,
+    # otherwise FK of the two frames' local rotations slerped (an independent slerp, below) from the lerped
+    # root on the stream's rest, within 1 cm (as unpaced)
+    rest = frames_msgs[-1].rest_offsets.astype(np.float64)  # (22, 3)
     frame_t = want["frame_index"] / 20.0
     for b, t in zip(bundles, stream_t, strict=True):
         k = min(int(np.searchsorted(frame_t, t, side="right")) - 1, n_frames - 2)
-        a = (t - frame_t[k]) * 20.0
-        p0, p1 = want["positions"][k], want["positions"][k + 1]  # (22, 3)
-        err = np.abs(rebuild(b, names) - ((1 - a) * p0 + a * p1)).max(axis=-1)  # (22,)
-        if min(a, 1 - a) < 0.01:
-            assert float(err.max()) < 0.01, (t, float(err.max()))
-        else:
-            assert np.all(err < 0.01 + chain_steps(p0, p1)), (t, err, chain_steps(p0, p1))
+        a = float(np.clip((t - frame_t[k]) * 20.0, 0.0, 1.0))
+        rot = _slerp(want["rotations"][k].astype(np.float64), want["rotations"][k + 1].astype(np.float64), a)
+        root = (1 - a) * want["root"][k] + a * want["root"][k + 1]
+        expected, _ = forward_kinematics(rot, root, rest, PARENTS)  # (22, 3)
+        err = float(np.abs(rebuild(b, names) - expected).max())
+        assert err < 0.01, (t, a, err)
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, w: float) -> np.ndarray:
+    """Spherical interpolation of unit quaternions (..., 4), the shorter way round."""
+    dot = (q0 * q1).sum(-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    small = theta < 1e-6
+    s = np.sin(theta)
+    out = np.where(small, (1 - w) * q0 + w * q1,
+                   (np.sin((1 - w) * theta) * q0 + np.sin(w * theta) * q1) / np.where(small, 1.0, s))
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
 def test_bench_vmc_row_puts_the_paced_bridge_beside_the_naive_one(st):
