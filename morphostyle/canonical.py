@@ -14,8 +14,9 @@ FPS = 20.0  # frames per second of canonical motion, features and output frames
 NUM_JOINTS = 22  # joints of the canonical (SMPL) skeleton
 FEATURE_DIM = 263  # HumanML3D feature channels per frame
 CHUNK = 196  # feature rows of one model window (the paper's T), in canonical frames
-STREAM_WINDOW = 64  # feature rows of a stream-mode (live) window: the training windows' length; as close to chunk
-#                    mode as 196 rows on real clips and cheaper per hop (docs/runtime.md, "The live window")
+STREAM_WINDOW = 96  # feature rows of a stream-mode (live) window: as close to chunk mode as 196 rows on real clips
+#                    (distance and jitter) and cheaper per hop; 64 is cheaper still but jitters more at small hops
+#                    (docs/runtime.md, "The live window")
 BETA_DIM = 6  # Anny phenotype values: gender, age, muscle, weight, height, proportions
 ALPHA_MAX = 2.0  # stylisation strength range is [0, ALPHA_MAX]
 ALPHA_DEFAULT = 0.5  # stylisation strength at inference when none is given

@@ -13,7 +13,7 @@ offline ``Stylizer``, which stylises a clip exactly as a chunk-mode stream of it
   ``196 - overlap`` rows; each job emits the rows up to the next window's start; the ``overlap``
   rows two windows share are cross-faded linearly in feature space. Latency: 196 frames.
 * ``stream`` mode: a sliding window ending ``lookahead`` rows after the ``hop`` rows it emits (at
-  most ``stream_window`` rows, 64 by default, or ``hop + lookahead`` if more; fewer at the start), run at
+  most ``stream_window`` rows, 96 by default, or ``hop + lookahead`` if more; fewer at the start), run at
   its own width; the rows the previous window predicted as its lookahead are cross-faded into the new
   ones. Latency: ``hop + lookahead`` frames.
 

@@ -9,7 +9,8 @@ which is exactly a chunk-mode stream of the clip) and through one in-process str
 worker (``scripts/feet_report.stream_clip``: 3-frame windows of positions) at each (hop, lookahead) and each
 stream-mode window length (``--stream-windows``, feature rows a stream window spans; 196 by default). Reported:
 the mean joint distance of the two outputs after subtracting each frame's root (root-aligned; the root paths
-differ by construction: each stream window integrates its own root velocities), in cm, mean over the clips.
+differ by construction: each stream window integrates its own root velocities), in cm, mean over the clips, and
+the jitter (mean joint acceleration, mm/frame^2) of the stream output beside the offline output's.
 ``morphostyle bench`` measures the same on its synthetic walk. Prints a Markdown table; ``--json`` writes it.
 """
 
@@ -31,6 +32,11 @@ from morphostyle.paths import cache_dir  # noqa: E402
 from morphostyle.runtime.bench import root_aligned_distance  # noqa: E402
 
 COMBOS = ((4, 0), (4, 2), (10, 0), (10, 10))
+
+
+def jitter_mm(p: np.ndarray) -> float:
+    """Mean joint acceleration magnitude of positions (T, 22, 3), mm per frame^2 (20 fps)."""
+    return float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean() * 1000)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,22 +76,30 @@ def main(argv: list[str] | None = None) -> int:
         presets = sorted(st.presets)
         for alpha in (0.0, st.default_alpha):
             dist = {(c, sw): [] for c in combos for sw in args.stream_windows}
+            jit = {(c, sw): [] for c in combos for sw in args.stream_windows}
+            jit_off = []
             for i, clip in enumerate(picks):
                 pos = cache.load(clip["clip_id"])["joints"].astype(np.float64)  # (T, 22, 3) at 20 fps
                 style, body = presets[(3 * i) % len(presets)], BODIES[i % len(BODIES)]
                 off = st.stylize(pos, style, body, alpha).joints
+                jit_off.append(jitter_mm(off))
                 for (hop, look), sw in dist:
                     s = stream_clip(st, pos, style, body, alpha, hop=hop, look=look, stream_window=sw)["positions"]
                     dist[((hop, look), sw)].append(100 * root_aligned_distance(s, off))
+                    jit[((hop, look), sw)].append(jitter_mm(s))
             for ((hop, look), sw), d in dist.items():
                 rows.append({"weights": w or "shipped", "alpha": alpha, "hop": hop, "lookahead": look, "window": sw,
                              "clips": len(d), "root_aligned_cm_mean": round(float(np.mean(d)), 2),
-                             "root_aligned_cm_max": round(float(np.max(d)), 2)})
-    print("| weights | alpha | hop / lookahead | window | root-aligned distance to chunk mode: mean / max over clips |")
-    print("| --- | --- | --- | --- | --- |")
+                             "root_aligned_cm_max": round(float(np.max(d)), 2),
+                             "jitter_mm": round(float(np.mean(jit[((hop, look), sw)])), 2),
+                             "jitter_chunk_mm": round(float(np.mean(jit_off)), 2)})
+    print("| weights | alpha | hop / lookahead | window | root-aligned distance to chunk mode: mean / max over clips "
+          "| jitter, stream / chunk (mm/frame^2) |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for r in rows:
         print(f"| {r['weights']} | {r['alpha']:g} | {r['hop']} / {r['lookahead']} | {r['window']} | "
-              f"{r['root_aligned_cm_mean']:.1f} / {r['root_aligned_cm_max']:.1f} cm ({r['clips']} clips) |")
+              f"{r['root_aligned_cm_mean']:.1f} / {r['root_aligned_cm_max']:.1f} cm ({r['clips']} clips) | "
+              f"{r['jitter_mm']:.1f} / {r['jitter_chunk_mm']:.1f} |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0
