@@ -47,8 +47,10 @@ class BenchConfig:
     device: str = "auto"
     weights: str | None = None  # a checkpoint folder instead of the shipped weights (e.g. a live model)
     vmc_seconds: float = 60.0  # length of the VMC pacing run
-    live_hop: int = 4  # stream mode of the VMC pacing run (frames of 20 fps output per hop)
+    live_hop: int = 4  # stream mode of the in-process live row and the VMC pacing run (20 fps output frames per hop)
     live_lookahead: int = 2
+    serve_hop: int = 2  # the live row through a worker in its own process (morphostyle serve), one source frame a
+    serve_lookahead: int = 0  # window: the lowest-latency setting 10 streams keep up with here (docs/runtime.md)
 
 
 @dataclass
@@ -413,6 +415,25 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
     report.add(f"all-in latency p99, {what}", a99 * 1e3, ms(b99), "ms", "")
 
 
+def serve_live(st, report: BenchReport, cfg: BenchConfig) -> None:
+    """The live row as deployed: ``morphostyle serve --threads 1`` in its own process (it does not share this
+    process's interpreter lock with the clients), ``cfg.streams`` streams at ``serve_hop`` / ``serve_lookahead``,
+    one source frame a window; no naive column."""
+    from morphostyle.runtime.cluster_bench import free_port, start_process, stop_processes
+
+    args = ["serve", "--bind", f"tcp://127.0.0.1:{free_port()}", "--no-pub", "--threads", "1"]
+    if cfg.weights:
+        args += ["--weights", cfg.weights]
+    if cfg.device != "auto":
+        args += ["--device", cfg.device]
+    proc, line = start_process(args)
+    try:
+        sockets(st, report, cfg, "stream", cfg.serve_hop, cfg.serve_lookahead, "live, worker in its own process",
+                window=1, naive=False, endpoint=line["endpoint"])
+    finally:
+        stop_processes([proc])
+
+
 def rss_mib(pid: int | str = "self") -> float:
     """Resident memory of a process (``/proc/<pid>/status`` VmRSS), MiB; NaN where there is no /proc."""
     try:
@@ -523,6 +544,7 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> BenchReport:
     sockets(st, report, cfg, "chunk")
     sockets(st, report, cfg, "stream")
     sockets(st, report, cfg, "stream", cfg.live_hop, cfg.live_lookahead, "live")
+    serve_live(st, report, cfg)
     tradeoff(st, report, cfg)
     vmc_pacing(st, report, cfg)
     report.rows.insert(0, {"what": "machine", "ours": machine, "naive": st.checkpoint_id, "ratio": None,

@@ -207,10 +207,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "style branch)")
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
     p.add_argument("--max-batch", type=int, default=32, help="model windows per forward pass")
-    p.add_argument("--batch-budget-ms", type=float, default=20.0,
+    p.add_argument("--batch-budget-ms", type=float, default=WorkerConfig.batch_budget_s * 1000.0,
                    help="while a stream-mode (live) stream is open: one batch's estimated milliseconds (model + "
                         "finishing); the worker reads its sockets between batches, so a live window waits about one "
-                        "batch (0: no time bound; with only chunk streams open a batch is --max-batch windows)")
+                        "batch (default %(default)g; 0: no time bound; with only chunk streams open a batch is "
+                        "--max-batch windows)")
     p.add_argument("--stream-window", type=int, default=WorkerConfig.stream_window,
                    help="stream mode (live): feature rows (20 fps) one model window spans, at least hop + lookahead; "
                         "shorter is cheaper per hop (default %(default)s; see docs/runtime.md 'live window')")

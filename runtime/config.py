@@ -42,7 +42,7 @@ class WorkerConfig:
     default_crossfade: int = 32  # output frames of a set_* crossfade when the client gives none
     max_messages_per_tick: int = 2000  # inbound messages drained before the model runs again (fairness)
     drain_budget_s: float = 0.005  # ... and at most this long (a flood of small messages cannot hold the loop)
-    batch_budget_s: float = 0.02  # while a stream-mode stream is open: one batch's estimated seconds (model +
+    batch_budget_s: float = 0.04  # while a stream-mode stream is open: one batch's estimated seconds (model +
     #                               finishing), the sockets read between batches, so a live window waits about
     #                               one batch, not every waiting window (0, or chunk streams only: max_batch)
     tick_s: float = 0.002  # longest idle wait of the event loop between polls, seconds

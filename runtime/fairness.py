@@ -102,20 +102,47 @@ class FairQueue:
 
 
 class RunCost:
-    """A running mean of the seconds one model run costs the event loop (its share of the forward pass plus
-    its features and finishing).
+    """The seconds a batch of model runs of one stream mode costs the event loop (its forward pass plus its
+    features and finishing), as ``fixed_s + per_run_s * runs``.
 
     A batch cannot be interrupted, so its length is what a window of another connection arriving meanwhile
-    waits: the worker keeps one per stream mode and fills a batch while the estimated seconds fit its time
-    budget (at least one run)."""
+    waits: the worker keeps one per stream mode and fills a batch while the estimate fits its time budget
+    (at least one run). Both terms are an exponentially weighted least-squares fit of the batches seen
+    (``weight`` per new batch). A forward pass costs much the same for 2 windows as for 1, so a cost per run
+    alone, learnt from small batches, would be too high and keep the batches small (a loop that falls behind
+    at short hops). While the recent batches were all of one size the fixed part learnt before is kept (0 at
+    first) and the rest is per run; when bigger batches cost less in all (a negative slope) it is 0. The
+    worker lets a budget-bound batch take one run more now and then, so that the sizes spread."""
 
     def __init__(self, initial_s: float = 0.01, weight: float = 0.2) -> None:
         self.per_run_s = initial_s
+        self.fixed_s = 0.0
         self.weight = weight
+        self._m = [0.0] * 5  # weighted means of 1, runs, seconds, runs^2, runs * seconds
 
     def add(self, seconds: float, runs: int) -> None:
-        if runs > 0 and math.isfinite(seconds) and seconds >= 0:
-            self.per_run_s += self.weight * (seconds / runs - self.per_run_s)
+        if not (runs > 0 and math.isfinite(seconds) and seconds >= 0):
+            return
+        w = self.weight
+        self._m = [(1 - w) * m + w * v for m, v in zip(self._m, (1.0, runs, seconds, runs * runs, runs * seconds),
+                                                        strict=True)]
+        n, x, y, xx, xy = self._m
+        mx, my = x / n, y / n
+        var = xx / n - mx * mx
+        slope = (xy / n - mx * my) / var if var > 0.05 else -1.0
+        if slope > 0 and my - slope * mx >= 0:  # a sensible affine fit
+            self.fixed_s, self.per_run_s = my - slope * mx, slope
+        elif var > 0.05:  # batch sizes spread, but bigger ones cost less: seconds per run (through the origin)
+            self.fixed_s, self.per_run_s = 0.0, xy / xx
+        else:  # one batch size lately: keep the fixed part learnt before, the rest per run
+            rest = (my - self.fixed_s) / mx
+            if rest <= 0.1 * my / mx:  # the fixed part no longer fits what is measured
+                self.fixed_s, rest = 0.0, my / mx
+            self.per_run_s = rest
+
+    def estimate(self, runs: int) -> float:
+        """Seconds of a batch of ``runs`` runs (0 for none)."""
+        return self.fixed_s + self.per_run_s * runs if runs > 0 else 0.0
 
 
 class BatchTimer:

@@ -69,6 +69,7 @@ from morphostyle.runtime.stats import StreamCounters
 E = ErrorCode
 MAX_CONNECTIONS = 4096  # the default of WorkerConfig.max_connections
 FRAME_BYTES = 22 * 3 * 4  # bytes of one buffered canonical frame (22 joints x 3 float32)
+EXPLORE_EVERY = 4  # a batch cut short by the time budget takes one run more every this many times (RunCost)
 
 
 def pub_hwm(frames: int) -> int:
@@ -140,6 +141,7 @@ class Worker:
         # seconds per model run by stream mode (a chunk window finishes 164 frames, a live one a hop), for
         # batches of about batch_budget_s
         self.run_cost = {"chunk": RunCost(0.03), "stream": RunCost(0.01)}
+        self.budget_breaks = 0  # batches cut short by the time budget (every EXPLORE_EVERY-th takes one run more)
         # text / reference / body work off the event loop, in a process pool started on first use
         self.offload = Offload(config.offload_threads, styles=self.styles, bodies=self.bodies)
         self.started = clock()
@@ -578,19 +580,26 @@ class Worker:
         budget = cfg.batch_budget_s if self._live_streams() else 0.0  # chunk streams only: whole batches
         while self.pending:
             batch: list[Job] = []
-            runs, cost = 0, 0.0
+            runs, explored = 0, False
+            by_mode = dict.fromkeys(self.run_cost, 0)  # runs of each stream mode in the batch
             while self.pending and runs < cfg.max_batch:
                 job = self.pending.peek()  # the next connection's turn (round-robin)
                 need = runs_needed(job)
-                est = need * self.run_cost[job.pipe.mode].per_run_s
-                if batch and (runs + need > cfg.max_batch or (not all_waiting and 0 < budget < cost + est)):
-                    break
+                by_mode[job.pipe.mode] += need
+                est = sum(self.run_cost[k].estimate(n) for k, n in by_mode.items())  # the batch with this job
+                if batch and (runs + need > cfg.max_batch or (not all_waiting and 0 < budget < est)):
+                    if runs + need > cfg.max_batch or explored:
+                        break
+                    self.budget_breaks += 1
+                    if self.budget_breaks % EXPLORE_EVERY:
+                        break
+                    explored = True  # one run past the budget, now and then: batch sizes spread (RunCost)
                 self.pending.popleft()
                 if job.cancelled:
+                    by_mode[job.pipe.mode] -= need
                     continue
                 batch.append(job)
                 runs += need
-                cost += est
             if batch:
                 t = time.perf_counter()
                 self._run(batch)
@@ -605,7 +614,7 @@ class Worker:
         runs = dict.fromkeys(self.run_cost, 0)
         for job in batch:
             runs[job.pipe.mode] += runs_needed(job)
-        est = {k: n * self.run_cost[k].per_run_s for k, n in runs.items()}
+        est = {k: self.run_cost[k].estimate(n) for k, n in runs.items()}
         total = sum(est.values()) or 1.0
         for k, n in runs.items():
             if n:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 from pathlib import Path
 
 
@@ -30,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default=None, help="checkpoint folder (default: the shipped weights)")
     ap.add_argument("--json", default=None, help="also write the rows here")
     ap.add_argument("--process", action="store_true", help="run each worker as its own morphostyle serve process")
+    ap.add_argument("--serve-args", default="", help="extra arguments of morphostyle serve with --process, "
+                                                     "e.g. '--batch-budget-ms 40'")
     args = ap.parse_args(argv)
     try:
         combos = [tuple(int(x) for x in c.split("/")) for c in args.combos]
@@ -54,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.process:
             serve = ["serve", "--bind", f"tcp://127.0.0.1:{free_port()}", "--no-pub", "--threads", "1",
                      "--stream-window", str(win)] + (["--weights", args.weights] if args.weights else [])
+            serve += shlex.split(args.serve_args)
             proc, line = start_process(serve)
             procs, endpoint = [proc], line["endpoint"]
         try:
@@ -63,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             stop_processes(procs)
         r = {x["what"].split(",")[0].split(" (")[0]: x for x in report.rows}
         row = {"hop": hop, "lookahead": look, "window": win, "streams": args.streams, "seconds": args.seconds,
+               "serve_args": args.serve_args if args.process else None,
                "worker": "own process" if args.process else "thread of this process",
                "source_window": args.source_window,
                "socket_p50_ms": round(r["end-to-end latency p50"]["ours"], 1),

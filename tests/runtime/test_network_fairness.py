@@ -213,19 +213,26 @@ def test_fair_queue_serves_round_robin_and_a_newly_waiting_connection_next():
     assert not q and q.count("busy") == 0
 
 
-def test_run_cost_is_a_running_mean_per_run_that_ignores_bad_samples():
+def test_run_cost_fits_a_fixed_and_a_per_run_part_and_ignores_bad_samples():
     from morphostyle.runtime.fairness import RunCost
 
     cost = RunCost(initial_s=0.01, weight=0.5)
-    cost.add(0.2, 4)  # 50 ms a run measured: the estimate moves halfway
-    assert abs(cost.per_run_s - 0.03) < 1e-12
-    for _ in range(40):
-        cost.add(0.008, 8)  # 1 ms a run
-    assert abs(cost.per_run_s - 0.001) < 1e-9
-    cost.add(float("nan"), 3)
-    cost.add(1.0, 0)
-    cost.add(-1.0, 2)  # ignored
-    assert abs(cost.per_run_s - 0.001) < 1e-9
+    assert cost.estimate(3) == pytest.approx(0.03) and cost.estimate(0) == 0.0
+    for _ in range(3):
+        cost.add(0.2, 4)  # one batch size only: 50 ms a run, no fixed part
+    assert cost.fixed_s == 0.0 and cost.per_run_s == pytest.approx(0.05)
+    for i in range(60):  # batches of 1-8 runs costing 10 ms + 2 ms a run (a forward pass's fixed cost)
+        n = 1 + i % 8
+        cost.add(0.010 + 0.002 * n, n)
+    assert cost.fixed_s == pytest.approx(0.010, abs=1e-6) and cost.per_run_s == pytest.approx(0.002, abs=1e-6)
+    assert cost.estimate(5) == pytest.approx(0.020, abs=1e-5)  # a per-run mean of small batches would say 0.05+
+    for bad in ((float("nan"), 3), (1.0, 0), (-1.0, 2)):  # ignored
+        cost.add(*bad)
+    assert cost.per_run_s == pytest.approx(0.002, abs=1e-6)
+    for i in range(60):  # bigger batches cheaper in all (a slope < 0): no affine fit, seconds per run
+        n = 1 + i % 4
+        cost.add(0.05 - 0.01 * n, n)
+    assert cost.fixed_s == 0.0 and 0 < cost.per_run_s < 0.05
 
 
 def test_budgets_out_of_range_are_config_errors():
