@@ -281,15 +281,17 @@ def tradeoff(st, report: BenchReport, cfg: BenchConfig) -> None:
                                f"jitter {jitter(p) * 1e3:.2f} mm/frame^2")
 
 
-def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0) -> dict[int, float]:
-    """When a paced client (``protocol/playout.py`` at ``rate``) plays each output frame, given the
-    times its frames messages arrived: the arrivals are replayed through a ``Playout`` on their own
-    clock, sampled every 1 / rate s; frame f is played at the first sample that reaches it."""
+def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0,
+              delay_s: float | None = None) -> dict[int, float]:
+    """When a paced client (``protocol/playout.py`` at ``rate``, its initial delay ``delay_s`` or the default)
+    plays each output frame, given the times its frames messages arrived: the arrivals are replayed through a
+    ``Playout`` on their own clock, sampled every 1 / rate s; frame f is played at the first sample that
+    reaches it."""
     from morphostyle.protocol.playout import Playout, PlayoutConfig
 
     if not arrivals:
         return {}
-    pl = Playout(PlayoutConfig(rate=rate))
+    pl = Playout(PlayoutConfig(rate=rate) if delay_s is None else PlayoutConfig(rate=rate, delay_s=delay_s))
     out: dict[int, float] = {}
     t, k, nxt = arrivals[0][0], 0, 0
     last = int(arrivals[-1][1].frame_index[-1])
@@ -309,13 +311,14 @@ def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0) -> dic
 
 def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | None = None,
             look: int | None = None, label: str | None = None, window: int = 3, stream_window: int | None = None,
-            naive: bool = True, endpoint: str | None = None) -> None:
+            naive: bool = True, endpoint: str | None = None, playout_delays: tuple[float, ...] = ()) -> None:
     """``cfg.streams`` streams through a real worker in this process (a thread) over loopback sockets, at the
     performer's rate in windows of ``window`` source frames: socket latency and all-in latency (played by a
     60 Hz paced client); beside the naive worker unless ``naive`` is False (its column then empty).
     ``stream_window``: the worker's ``WorkerConfig.stream_window`` (default its own). ``endpoint``: a worker
     already running elsewhere (e.g. ``morphostyle serve`` in its own process) instead of one in this process;
-    the naive worker is then not run."""
+    the naive worker is then not run. ``playout_delays``: also the all-in latency with these initial delays of the
+    paced client (seconds; from the same arrivals), as rows of their own."""
     from morphostyle.protocol.client import Client
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
@@ -330,6 +333,7 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
     frames = int(secs * fps)
     res = {}
     extra = {} if stream_window is None else {"stream_window": stream_window}
+    extra_allin: dict[float, list[float]] = {}
     naive = naive and endpoint is None
     for name, batch, cache in (("ours", 32, True), ("naive", 1, False))[: 2 if naive else 1]:
         w = None if endpoint else Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub=None, max_batch=batch,
@@ -381,14 +385,21 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
         stats_ok = len(closed) == n
         # all-in: from the wall-clock send of a source frame to the play-out of the output frame that
         # answers it by a paced client (60 Hz jitter buffer), every frame of every stream
-        allin = []
         mono_off = time.time() - time.monotonic()
-        for sid in got:
-            play = played_at(arrivals[sid])
-            for f in got[sid]:
-                for fi, src in zip(f.frame_index, f.source_frame, strict=True):
-                    if int(fi) in play and int(src) // window < len(sends[sid]):
-                        allin.append(play[int(fi)] + mono_off - sends[sid][int(src) // window])
+
+        def all_in(delay_s: float | None, got=got, arrivals=arrivals, sends=sends, mono_off=mono_off) -> list[float]:
+            out = []
+            for sid in got:
+                play = played_at(arrivals[sid], delay_s=delay_s)
+                for f in got[sid]:
+                    for fi, src in zip(f.frame_index, f.source_frame, strict=True):
+                        if int(fi) in play and int(src) // window < len(sends[sid]):
+                            out.append(play[int(fi)] + mono_off - sends[sid][int(src) // window])
+            return out
+
+        allin = all_in(None)
+        if name == "ours":
+            extra_allin = {d: all_in(d) for d in playout_delays}
         c.close()
         if w is not None:
             w.stop()
@@ -413,6 +424,11 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
     report.add(f"all-in latency p50 (source frame sent -> played by a 60 Hz paced client), {what}", a50 * 1e3,
                ms(b50), "ms", f"algorithmic part: {(hop + look) / 20 * 1000 if mode == 'stream' else 9800:.0f} ms")
     report.add(f"all-in latency p99, {what}", a99 * 1e3, ms(b99), "ms", "")
+    for d, vals in extra_allin.items():
+        if vals:
+            report.add(f"all-in latency p50 / p99 with the paced client's initial delay {d * 1e3:g} ms, {what}",
+                       float(np.percentile(vals, 50) * 1e3), None, "ms",
+                       f"p99 {np.percentile(vals, 99) * 1e3:.0f} ms, from the same arrivals")
 
 
 def serve_live(st, report: BenchReport, cfg: BenchConfig) -> None:

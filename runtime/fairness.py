@@ -136,7 +136,7 @@ class RunCost:
             self.fixed_s, self.per_run_s = 0.0, xy / xx
         else:  # one batch size lately: keep the fixed part learnt before, the rest per run
             rest = (my - self.fixed_s) / mx
-            if rest <= 0.1 * my / mx:  # the fixed part no longer fits what is measured
+            if rest <= 0:  # the fixed part alone is more than what is measured now: drop it
                 self.fixed_s, rest = 0.0, my / mx
             self.per_run_s = rest
 

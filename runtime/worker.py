@@ -584,6 +584,9 @@ class Worker:
             by_mode = dict.fromkeys(self.run_cost, 0)  # runs of each stream mode in the batch
             while self.pending and runs < cfg.max_batch:
                 job = self.pending.peek()  # the next connection's turn (round-robin)
+                if job.cancelled:  # its stream closed: costs nothing, takes no budget
+                    self.pending.popleft()
+                    continue
                 need = runs_needed(job)
                 by_mode[job.pipe.mode] += need
                 est = sum(self.run_cost[k].estimate(n) for k, n in by_mode.items())  # the batch with this job
@@ -595,9 +598,6 @@ class Worker:
                         break
                     explored = True  # one run past the budget, now and then: batch sizes spread (RunCost)
                 self.pending.popleft()
-                if job.cancelled:
-                    by_mode[job.pipe.mode] -= need
-                    continue
                 batch.append(job)
                 runs += need
             if batch:
@@ -656,7 +656,12 @@ class Worker:
             except Exception as exc:  # one stream's bad data must not stop the others
                 self._fail(job, exc)
         pending = [p for _, _, p in todo if p is not None]
-        finished = iter(finish_blocks(pending, return_exceptions=True))  # every stream's block in one call
+        try:
+            finished = iter(finish_blocks(pending, return_exceptions=True))  # every stream's block in one call
+        except Exception as exc:  # outside any one stream's steps (e.g. memory): fail the batch's streams
+            for _, job, _ in todo:
+                self._fail(job, exc)
+            return
         failed: set[int] = set()
         for s, job, p in todo:
             done = next(finished) if p is not None else None

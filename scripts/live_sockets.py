@@ -31,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default=None, help="checkpoint folder (default: the shipped weights)")
     ap.add_argument("--json", default=None, help="also write the rows here")
     ap.add_argument("--process", action="store_true", help="run each worker as its own morphostyle serve process")
+    ap.add_argument("--playout-delays-ms", type=float, nargs="*", default=[],
+                    help="also the all-in latency with these initial delays of the paced client (same arrivals)")
     ap.add_argument("--serve-args", default="", help="extra arguments of morphostyle serve with --process, "
                                                      "e.g. '--batch-budget-ms 40'")
     args = ap.parse_args(argv)
@@ -62,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
             procs, endpoint = [proc], line["endpoint"]
         try:
             sockets(st, report, BenchConfig(streams=args.streams, seconds=args.seconds), "stream", hop, look,
-                    "live", args.source_window, stream_window=win, naive=False, endpoint=endpoint)
+                    "live", args.source_window, stream_window=win, naive=False, endpoint=endpoint,
+                    playout_delays=tuple(d / 1000.0 for d in args.playout_delays_ms))
         finally:
             stop_processes(procs)
         r = {x["what"].split(",")[0].split(" (")[0]: x for x in report.rows}
@@ -76,10 +79,12 @@ def main(argv: list[str] | None = None) -> int:
                "allin_p99_ms": round(r["all-in latency p99"]["ours"], 1),
                "algorithmic_ms": (hop + look) * 50, "note": report.rows[0]["note"]}
         rows.append(row)
+        row["playout_delays"] = {x["what"].split("initial delay ")[1].split(",")[0]: x["note"].split(",")[0]
+                                 + f", p50 {x['ours']:.0f} ms" for x in report.rows if "initial delay" in x["what"]}
         intact = "no drop/reorder: True" in row["note"]
         print(f"| {hop} / {look} | {win} | {row['socket_p50_ms']:.0f} / {row['socket_p99_ms']:.0f} ms | "
-              f"{row['allin_p50_ms']:.0f} / {row['allin_p99_ms']:.0f} ms | {row['algorithmic_ms']} ms | {intact} |",
-              flush=True)
+              f"{row['allin_p50_ms']:.0f} / {row['allin_p99_ms']:.0f} ms | {row['algorithmic_ms']} ms | {intact} |"
+              + "".join(f" initial delay {k}: {v} |" for k, v in row["playout_delays"].items()), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0

@@ -484,6 +484,8 @@ def _finish_wave(bs: list[PendingBlock]) -> list:
     for i, b in enumerate(bs):  # each stream's floor, root tracking, fitted rest
         try:
             pos[i], rests[i] = b.finisher._track(_finite(pos[i]), b)
+            _finite(pos[i])
+            _finite(rests[i].offsets)
         except Exception as exc:
             res[i] = exc
     # frames of streams whose rests share a tree and its zero-length bones run together
@@ -498,24 +500,31 @@ def _finish_wave(bs: list[PendingBlock]) -> list:
 
 
 def _run_group(idx: list[int], res: list, fn) -> None:
-    """``fn()`` for blocks ``idx`` together; if it fails, each of them gets the exception."""
+    """``fn(ids)`` for blocks ``idx`` together; if that fails, for each block alone, so that only the block
+    whose data fails it gets the exception (the steps run here are stateless: a retry changes nothing else)."""
     try:
-        fn()
+        fn(idx)
+        return
     except Exception as exc:
-        for i in idx:
-            if res[i] is None:
-                res[i] = exc
+        if len(idx) == 1:
+            res[idx[0]] = exc
+            return
+    for i in idx:
+        try:
+            fn([i])
+        except Exception as exc:
+            res[i] = exc
 
 
 def _finish_group(bs: list[PendingBlock], idx: list[int], pos: list, rests: list, res: list) -> None:
     """The rigid body and foot locking (streams that lock), then IK, toes and FK, for blocks ``idx``."""
     lock = [i for i in idx if bs[i].finisher.cfg.foot_lock]
     if lock:
-        def rigid() -> None:
-            sizes = [len(pos[i]) for i in lock]
-            got = rigid_positions(_cat([pos[i] for i in lock]), rests[lock[0]], _cat([bs[i].lengths for i in lock]),
-                                  offsets=_per_frame([rests[i].offsets for i in lock], sizes))  # (M, 22, 3)
-            for i, p in zip(lock, _split(got, sizes), strict=True):
+        def rigid(ids: list[int]) -> None:
+            sizes = [len(pos[i]) for i in ids]
+            got = rigid_positions(_cat([pos[i] for i in ids]), rests[ids[0]], _cat([bs[i].lengths for i in ids]),
+                                  offsets=_per_frame([rests[i].offsets for i in ids], sizes))  # (M, 22, 3)
+            for i, p in zip(ids, _split(got, sizes), strict=True):
                 pos[i] = p
         _run_group(lock, res, rigid)
         for i in lock:  # foot locking: each stream's own state, frame by frame
@@ -528,19 +537,19 @@ def _finish_group(bs: list[PendingBlock], idx: list[int], pos: list, rests: list
     if not idx:
         return
 
-    def solve() -> None:
-        sizes = [len(pos[i]) for i in idx]
-        off = _per_frame([rests[i].offsets for i in idx], sizes)  # (M, 22, 3)
-        p = _cat([pos[i] for i in idx])  # (M, 22, 3)
-        rot = qnormalize(inverse_kinematics(p, rests[idx[0]], offsets=off))  # (M, 22, 4)
+    def solve(ids: list[int]) -> None:
+        sizes = [len(pos[i]) for i in ids]
+        off = _per_frame([rests[i].offsets for i in ids], sizes)  # (M, 22, 3)
+        p = _cat([pos[i] for i in ids])  # (M, 22, 3)
+        rot = qnormalize(inverse_kinematics(p, rests[ids[0]], offsets=off))  # (M, 22, 4)
         root = p[:, 0].copy()  # (M, 3)
-        root[:, 1] -= np.repeat([bs[i].finisher.floor for i in idx], sizes)
-        toes = np.repeat([bs[i].finisher.cfg.level_toes for i in idx], sizes)  # (M,)
+        root[:, 1] -= np.repeat([bs[i].finisher.floor for i in ids], sizes)
+        toes = np.repeat([bs[i].finisher.cfg.level_toes for i in ids], sizes)  # (M,)
         if toes.any():
-            rot[toes] = level_toes(rot[toes], root[toes], rests[idx[0]], offsets=off[toes])
-        unit = _per_frame([unit_directions(bs[i].finisher.rest_dirs) for i in idx], sizes)  # (M, 22, 3)
-        joints = pose(rot, root, unit, _cat([bs[i].lengths for i in idx]))  # (M, 22, 3)
-        for i, j, r, rt in zip(idx, _split(joints, sizes), _split(rot, sizes), _split(root, sizes), strict=True):
+            rot[toes] = level_toes(rot[toes], root[toes], rests[ids[0]], offsets=off[toes])
+        unit = _per_frame([unit_directions(bs[i].finisher.rest_dirs) for i in ids], sizes)  # (M, 22, 3)
+        joints = pose(rot, root, unit, _cat([bs[i].lengths for i in ids]))  # (M, 22, 3)
+        for i, j, r, rt in zip(ids, _split(joints, sizes), _split(rot, sizes), _split(root, sizes), strict=True):
             res[i] = Finished(j, r, rt, bs[i].half, rests[i])
     _run_group(idx, res, solve)
 

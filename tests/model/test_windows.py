@@ -59,25 +59,32 @@ def test_many_streams_finished_together_equal_each_alone_and_a_broken_one_fails_
 
     sk = canonical_skeleton()
     walk = synthetic_walk(200)
-    feats = F.extract_features(walk)  # (199, 263)
+    other = synthetic_walk(200, speed=0.9, turn=-0.3)
+    other[:, [13, 14, 16, 17, 18, 19, 20, 21]] += [0.0, 0.05, 0.0]  # shoulders raised: another branch fit at spine3
+    motions = [F.extract_features(w) for w in (walk, other, walk, other)]  # (199, 263) each
     ref = walk[:, 0]  # (200, 3) a performer's root
-    setups = [(sk, W.FinishConfig(), None), (sk.with_bone_lengths(sk.bone_lengths * 1.3), W.FinishConfig(), None),
+    lanky = sk.bone_lengths * np.where(np.arange(22) % 3 == 0, 1.4, 0.8)  # other proportions, not one scale
+    headless = sk.bone_lengths.copy()
+    headless[15] = 0.0  # a zero-length head bone: its own group (which bones have a direction differs)
+    setups = [(sk, W.FinishConfig(), None), (sk.with_bone_lengths(lanky), W.FinishConfig(), None),
               (sk.with_bone_lengths(sk.bone_lengths * 0.7), W.FinishConfig(foot_lock=False, level_toes=False), None),
-              (sk, W.FinishConfig(root="source"), ref)]
+              (sk.with_bone_lengths(headless), W.FinishConfig(root="source"), ref)]
     blocks = [(0, 40), (40, 44), (44, 48), (48, 90)]  # (first row, end row) of each block
 
     def args(k, a, b, final=False):
         skel = setups[k][0]
         r = None if setups[k][2] is None else setups[k][2][a:]
-        return feats[a:b], np.broadcast_to(skel.bone_lengths, (b - a, 22)).copy(), skel, final, r
+        return motions[k][a:b], np.broadcast_to(skel.bone_lengths, (b - a, 22)).copy(), skel, final, r
 
-    alone = []
+    alone, rests = [], []
     for k, (_, cfg, _) in enumerate(setups):
         fin = W.Finisher(cfg)
         alone.append([fin.block(*args(k, a, b)) for a, b in blocks])
+        rests.append(W.unit_directions(fin.rest_dirs))
+    assert np.abs(rests[0] - rests[1]).max() > 1e-3  # the streams' rests really differ (a shared rest would show)
     fins = [W.Finisher(cfg) for _, cfg, _ in setups]
     broken = W.Finisher(W.FinishConfig())
-    bad = feats[:48].copy()
+    bad = motions[0][:48].copy()
     bad[20:, 5] = np.nan
     got = [[] for _ in setups]
     for j in (0, 2):  # two calls of two blocks per stream each, the broken stream in the middle

@@ -226,6 +226,15 @@ def test_run_cost_fits_a_fixed_and_a_per_run_part_and_ignores_bad_samples():
         cost.add(0.010 + 0.002 * n, n)
     assert cost.fixed_s == pytest.approx(0.010, abs=1e-6) and cost.per_run_s == pytest.approx(0.002, abs=1e-6)
     assert cost.estimate(5) == pytest.approx(0.020, abs=1e-5)  # a per-run mean of small batches would say 0.05+
+    for _ in range(20):  # then a steady load of one batch size that fits: the fixed part is kept
+        cost.add(0.010 + 0.002 * 2, 2)
+    assert cost.fixed_s == pytest.approx(0.010, abs=1e-4) and cost.estimate(10) == pytest.approx(0.030, abs=1e-3)
+    gpu = RunCost(weight=0.5)  # mostly fixed (20 ms a batch, 0.5 ms a run), then one size for a while
+    for i in range(40):
+        gpu.add(0.020 + 0.0005 * (1 + i % 8), 1 + i % 8)
+    for _ in range(20):
+        gpu.add(0.020 + 0.0005 * 2, 2)
+    assert gpu.fixed_s == pytest.approx(0.020, abs=1e-4) and gpu.estimate(32) < 0.04
     for bad in ((float("nan"), 3), (1.0, 0), (-1.0, 2)):  # ignored
         cost.add(*bad)
     assert cost.per_run_s == pytest.approx(0.002, abs=1e-6)
