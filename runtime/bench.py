@@ -259,14 +259,15 @@ def root_aligned_distance(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm((a[:k] - a[:k, :1]) - (b[:k] - b[:k, :1]), axis=-1).mean())
 
 
+def jitter(p: np.ndarray) -> float:
+    """Mean joint acceleration magnitude of positions (T, 22, 3), metres per frame^2."""
+    return float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean())
+
+
 def tradeoff(st, report: BenchReport, cfg: BenchConfig) -> None:
     secs = 6.0 if cfg.quick else 30.0
     _, ref = simulate(st, 1, secs, "chunk", True, True, 0, 0)
     base = ref["positions"]
-
-    def jitter(p):
-        return float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean())
-
     report.add("chunk mode: latency by construction", 196 / 20 * 1000, None, "ms",
                f"jitter {jitter(base) * 1e3:.2f} mm/frame^2")
     combos = ((4, 0), (4, 2), (10, 0), (10, 10), (20, 20), (40, 40)) if not cfg.quick else ((4, 2), (10, 10))
@@ -311,14 +312,15 @@ def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0,
 
 def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | None = None,
             look: int | None = None, label: str | None = None, window: int = 3, stream_window: int | None = None,
-            naive: bool = True, endpoint: str | None = None, playout_delays: tuple[float, ...] = ()) -> None:
+            naive: bool = True, endpoint: str | None = None, playout_delays: tuple[float, ...] = ()) -> dict:
     """``cfg.streams`` streams through a real worker in this process (a thread) over loopback sockets, at the
     performer's rate in windows of ``window`` source frames: socket latency and all-in latency (played by a
     60 Hz paced client); beside the naive worker unless ``naive`` is False (its column then empty).
     ``stream_window``: the worker's ``WorkerConfig.stream_window`` (default its own). ``endpoint``: a worker
     already running elsewhere (e.g. ``morphostyle serve`` in its own process) instead of one in this process;
     the naive worker is then not run. ``playout_delays``: also the all-in latency with these initial delays of the
-    paced client (seconds; from the same arrivals), as rows of their own."""
+    paced client (seconds; from the same arrivals), as rows of their own. Returns our worker's numbers (ms):
+    socket and all-in p50 / p99, whether every frame arrived in order, and the all-in p50 / p99 per extra delay."""
     from morphostyle.protocol.client import Client
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
@@ -429,6 +431,10 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
             report.add(f"all-in latency p50 / p99 with the paced client's initial delay {d * 1e3:g} ms, {what}",
                        float(np.percentile(vals, 50) * 1e3), None, "ms",
                        f"p99 {np.percentile(vals, 99) * 1e3:.0f} ms, from the same arrivals")
+    return {"socket_p50_ms": o50 * 1e3, "socket_p99_ms": o99 * 1e3, "allin_p50_ms": a50 * 1e3,
+            "allin_p99_ms": a99 * 1e3, "intact": bool(ok),
+            "allin_by_delay_ms": {d * 1e3: (float(np.percentile(v, 50) * 1e3), float(np.percentile(v, 99) * 1e3))
+                                  for d, v in extra_allin.items() if v}}
 
 
 def serve_live(st, report: BenchReport, cfg: BenchConfig) -> None:

@@ -63,25 +63,20 @@ def main(argv: list[str] | None = None) -> int:
             proc, line = start_process(serve)
             procs, endpoint = [proc], line["endpoint"]
         try:
-            sockets(st, report, BenchConfig(streams=args.streams, seconds=args.seconds), "stream", hop, look,
-                    "live", args.source_window, stream_window=win, naive=False, endpoint=endpoint,
-                    playout_delays=tuple(d / 1000.0 for d in args.playout_delays_ms))
+            got = sockets(st, report, BenchConfig(streams=args.streams, seconds=args.seconds), "stream", hop, look,
+                          "live", args.source_window, stream_window=win, naive=False, endpoint=endpoint,
+                          playout_delays=tuple(d / 1000.0 for d in args.playout_delays_ms))
         finally:
             stop_processes(procs)
-        r = {x["what"].split(",")[0].split(" (")[0]: x for x in report.rows}
         row = {"hop": hop, "lookahead": look, "window": win, "streams": args.streams, "seconds": args.seconds,
                "serve_args": args.serve_args if args.process else None,
                "worker": "own process" if args.process else "thread of this process",
-               "source_window": args.source_window,
-               "socket_p50_ms": round(r["end-to-end latency p50"]["ours"], 1),
-               "socket_p99_ms": round(r["end-to-end latency p99"]["ours"], 1),
-               "allin_p50_ms": round(r["all-in latency p50"]["ours"], 1),
-               "allin_p99_ms": round(r["all-in latency p99"]["ours"], 1),
-               "algorithmic_ms": (hop + look) * 50, "note": report.rows[0]["note"]}
+               **{k: round(got[k], 1) for k in ("socket_p50_ms", "socket_p99_ms", "allin_p50_ms", "allin_p99_ms")},
+               "algorithmic_ms": (hop + look) * 50, "intact": got["intact"],
+               "playout_delays": {f"{d:g} ms": f"p50 {p50:.0f} ms, p99 {p99:.0f} ms"
+                                  for d, (p50, p99) in got["allin_by_delay_ms"].items()}}
+        intact = row["intact"]
         rows.append(row)
-        row["playout_delays"] = {x["what"].split("initial delay ")[1].split(",")[0]: x["note"].split(",")[0]
-                                 + f", p50 {x['ours']:.0f} ms" for x in report.rows if "initial delay" in x["what"]}
-        intact = "no drop/reorder: True" in row["note"]
         print(f"| {hop} / {look} | {win} | {row['socket_p50_ms']:.0f} / {row['socket_p99_ms']:.0f} ms | "
               f"{row['allin_p50_ms']:.0f} / {row['allin_p99_ms']:.0f} ms | {row['algorithmic_ms']} ms | {intact} |"
               + "".join(f" initial delay {k}: {v} |" for k, v in row["playout_delays"].items()), flush=True)

@@ -29,14 +29,14 @@ from feet_report import BODIES, stream_clip  # noqa: E402
 from morphostyle.canonical import CHUNK  # noqa: E402
 from morphostyle.model.infer.stylizer import Stylizer  # noqa: E402
 from morphostyle.paths import cache_dir  # noqa: E402
-from morphostyle.runtime.bench import root_aligned_distance  # noqa: E402
+from morphostyle.runtime.bench import jitter, root_aligned_distance  # noqa: E402
 
 COMBOS = ((4, 0), (4, 2), (10, 0), (10, 10))
 
 
 def jitter_mm(p: np.ndarray) -> float:
-    """Mean joint acceleration magnitude of positions (T, 22, 3), mm per frame^2 (20 fps)."""
-    return float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean() * 1000)
+    """``bench.jitter`` in mm per frame^2 (20 fps)."""
+    return jitter(p) * 1000
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -212,9 +212,10 @@ def exact_bones(positions: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     return replay_directions(positions, lengths, positions[:, 0])
 
 
-def solve_rotations(positions: np.ndarray, rest: Skeleton) -> np.ndarray:
-    """Local rotations (N, 22, 4), unit quaternions, of positions (N, 22, 3) on ``rest``."""
-    return qnormalize(inverse_kinematics(positions, rest))
+def solve_rotations(positions: np.ndarray, rest: Skeleton, offsets: np.ndarray | None = None) -> np.ndarray:
+    """Local rotations (N, 22, 4), unit quaternions, of positions (N, 22, 3) on ``rest`` (or on a rest per
+    frame, ``offsets`` (N, 22, 3), of ``rest``'s tree)."""
+    return qnormalize(inverse_kinematics(positions, rest, offsets=offsets))
 
 
 def unit_directions(rest: Skeleton) -> np.ndarray:
@@ -541,7 +542,7 @@ def _finish_group(bs: list[PendingBlock], idx: list[int], pos: list, rests: list
         sizes = [len(pos[i]) for i in ids]
         off = _per_frame([rests[i].offsets for i in ids], sizes)  # (M, 22, 3)
         p = _cat([pos[i] for i in ids])  # (M, 22, 3)
-        rot = qnormalize(inverse_kinematics(p, rests[ids[0]], offsets=off))  # (M, 22, 4)
+        rot = solve_rotations(p, rests[ids[0]], off)  # (M, 22, 4)
         root = p[:, 0].copy()  # (M, 3)
         root[:, 1] -= np.repeat([bs[i].finisher.floor for i in ids], sizes)
         toes = np.repeat([bs[i].finisher.cfg.level_toes for i in ids], sizes)  # (M,)
