@@ -112,11 +112,11 @@ def canonical_offsets() -> np.ndarray:
 
 # ------------------------------------------------------------------ HumanML3D's own IK and FK
 
-def _ik_forward(joints: np.ndarray, smooth_forward: bool) -> np.ndarray:
-    """Per-frame forward direction (T, 3) as HumanML3D's IK computes it (quirk 1, 2)."""
-    r_hip, l_hip, sdr_r, sdr_l = FACE_JOINTS
+def _ik_forward(face: np.ndarray, smooth_forward: bool) -> np.ndarray:
+    """Per-frame forward direction (T, 3) as HumanML3D's IK computes it (quirk 1, 2), from the face joints
+    (T, 4, 3) in ``FACE_JOINTS`` order (right hip, left hip, right shoulder, left shoulder)."""
     # The original unpacks (r_hip, l_hip, ...) as (l_hip, r_hip, ...): hip term reversed.
-    across = (joints[:, l_hip] - joints[:, r_hip]) + (joints[:, sdr_r] - joints[:, sdr_l])
+    across = (face[:, 1] - face[:, 0]) + (face[:, 2] - face[:, 3])
     across = _unit(across)
     forward = np.cross(np.array([[0.0, 1.0, 0.0]]), across, axis=-1)
     if smooth_forward:
@@ -162,16 +162,27 @@ def hml_inverse_kinematics(joints: np.ndarray, smooth_forward: bool = False) -> 
     the rotation chain ``rot`` of the original walk is each bone's global rotation (``_bone_rotations``).
     """
     joints = np.asarray(joints, dtype=np.float64)
-    forward = _ik_forward(joints, smooth_forward)  # (T, 3)
+    root_quat = _root_quats(joints[:, list(FACE_JOINTS)], smooth_forward)  # (T, 4)
+    return _chain_quats(joints, root_quat)
+
+
+def _root_quats(face: np.ndarray, smooth_forward: bool) -> np.ndarray:
+    """The root's yaw (T, 4) of HumanML3D's IK from the face joints (T, 4, 3); identity at frame 0."""
+    forward = _ik_forward(face, smooth_forward)  # (T, 3)
     target = np.broadcast_to(np.array([0.0, 0.0, 1.0]), forward.shape)
     root_quat = qbetween(forward, target)  # (T, 4)
     root_quat[0] = np.array([1.0, 0.0, 0.0, 0.0])
-    g = _bone_rotations(joints)  # (T, 22, 4)
+    return root_quat
+
+
+def _chain_quats(joints: np.ndarray, root_quat: np.ndarray) -> np.ndarray:
+    """HumanML3D's per-bone quaternions (N, 22, 4) of joints (N, 22, 3) given their root yaw (N, 4)."""
+    g = _bone_rotations(joints)  # (N, 22, 4)
     g[:, 0] = root_quat
     prev = np.where(_BONE_PREV[_BONES] < 0, 0, _BONE_PREV[_BONES])  # (21,) the rotation each bone is relative to
     quats = np.empty_like(g)
     quats[:, 0] = root_quat
-    quats[:, 1:] = qmul(qinv(g[:, prev]), g[:, 1:])  # (T, 21, 4)
+    quats[:, 1:] = qmul(qinv(g[:, prev]), g[:, 1:])  # (N, 21, 4)
     return quats
 
 
@@ -198,10 +209,12 @@ def _place_bones(root: np.ndarray, bones: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------- normalisation steps
 
-def uniform_skeleton(positions: np.ndarray, target_offsets: np.ndarray | None = None) -> np.ndarray:
+def uniform_skeleton(positions: np.ndarray, target_offsets: np.ndarray | None = None,
+                     bones: np.ndarray | None = None) -> np.ndarray:
     """Put joint positions (T, 22, 3) onto the uniform skeleton's bone lengths (quirk 7).
 
-    Bone directions are kept; the root trajectory is scaled by the leg-length ratio.
+    Bone directions are kept; the root trajectory is scaled by the leg-length ratio, measured on frame 0.
+    ``bones``: the frames' ``uniform_bones`` if already computed (they depend on each frame alone).
     """
     positions = np.asarray(positions, dtype=np.float64)
     tgt = canonical_offsets() if target_offsets is None else np.asarray(target_offsets, dtype=np.float64)
@@ -213,12 +226,24 @@ def uniform_skeleton(positions: np.ndarray, target_offsets: np.ndarray | None = 
     src_leg = np.abs(src[knee]).max() + np.abs(src[ankle]).max()
     tgt_leg = np.abs(tgt[knee]).max() + np.abs(tgt[ankle]).max()
     scale = tgt_leg / max(src_leg, 1e-12)
-    # HumanML3D's FK(IK(positions)) onto tgt: each bone turned by the shortest arc from its raw rest
-    # direction onto its observed one, i.e. each bone's rotated target offset (one call for all bones).
+    if bones is None:
+        bones = uniform_bones(positions, tgt)  # (T, 22, 3)
+    return _place_bones(positions[:, 0] * scale, bones)
+
+
+def uniform_bones(positions: np.ndarray, target_offsets: np.ndarray | None = None) -> np.ndarray:
+    """The uniform skeleton's bone vectors (T, 22, 3) of joint positions (T, 22, 3), entry 0 zero.
+
+    HumanML3D's FK(IK(positions)) onto the target offsets: each bone turned by the shortest arc from its
+    raw rest direction onto its observed one, i.e. each bone's rotated target offset (one call for all
+    bones). Each frame's bones depend on that frame alone, so a stream computes them once per frame.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    tgt = canonical_offsets() if target_offsets is None else np.asarray(target_offsets, dtype=np.float64)
     g = _bone_rotations(positions)  # (T, 22, 4)
     bones = np.zeros_like(positions)
     bones[:, 1:] = qrot(g[:, 1:], np.broadcast_to(tgt[1:], positions[:, 1:].shape))  # (T, 21, 3)
-    return _place_bones(positions[:, 0] * scale, bones)
+    return bones
 
 
 def facing_rotation(pose: np.ndarray) -> np.ndarray:
@@ -255,6 +280,8 @@ def extract_features(
     place: bool = True,
     feet_threshold: float = FEET_THRESHOLD,
     return_positions: bool = False,
+    first_row: int = 0,
+    bones: np.ndarray | None = None,
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Joint positions (T, 22, 3) -> features (T - 1, 263), as HumanML3D's ``process_file``.
 
@@ -262,27 +289,49 @@ def extract_features(
     origin and initial facing (both on in HumanML3D; turn them off for motion already on a given
     body, e.g. after retargeting). With ``return_positions`` also returns the normalised global
     positions (T, 22, 3) the features describe (HumanML3D's ``new_joints``).
+
+    ``first_row`` k returns only rows k.. (and positions of frames k..): the same numbers as
+    ``extract_features(positions)[k:]``, while the per-joint work runs on frames k.. alone. Frames before
+    k still set the floor, the placement and the smoothed heading. ``bones``: the frames'
+    ``uniform_bones``, if the caller keeps them (a stream computes each frame's once).
     """
     positions = np.asarray(positions, dtype=np.float64)
     if positions.ndim != 3 or positions.shape[1:] != (NUM_JOINTS, 3) or len(positions) < 2:
         raise ValueError(f"expected positions of shape (T >= 2, 22, 3), got {positions.shape}")
+    k = int(first_row)
+    if not 0 <= k <= len(positions) - 2:
+        raise ValueError(f"first_row {first_row} outside 0..{len(positions) - 2} for {len(positions)} frames")
+    if bones is not None and (not uniform or np.shape(bones) != positions.shape):
+        raise ValueError(f"bones {np.shape(bones)} need uniform=True and the positions' shape {positions.shape}")
     if uniform:
-        positions = uniform_skeleton(positions)
-    if place:
-        positions = normalize_placement(positions)
-    global_positions = positions.copy()  # (T, 22, 3)
+        positions = uniform_skeleton(positions, bones=bones)  # (T, 22, 3)
+    if place:  # normalize_placement, applied to the frames used: floor and facing from all T frames
+        positions = np.array(positions)  # (T, 22, 3)
+        positions[..., 1] -= positions.min(axis=0).min(axis=0)[1]
+        root_xz = positions[0, 0] * np.array([1.0, 0.0, 1.0])
+        q = facing_rotation(positions[0] - root_xz)  # (4,)
+
+        def placed(p: np.ndarray) -> np.ndarray:
+            return qrot(np.broadcast_to(q, p.shape[:-1] + (4,)), p - root_xz)
+    else:
+        def placed(p: np.ndarray) -> np.ndarray:
+            return p
+    face = placed(positions[:, list(FACE_JOINTS)])  # (T, 4, 3): the heading is smoothed over all frames
+    positions = placed(positions[k:])  # (N, 22, 3), N = T - k
+    global_positions = positions.copy()  # (N, 22, 3)
     feet_l, feet_r = foot_contacts(positions, feet_threshold)
 
-    quats = hml_inverse_kinematics(positions, smooth_forward=True)  # (T, 22, 4)
-    cont6d = quat_to_cont6d(quats)  # (T, 22, 6)
-    r_rot = qfix(quats[:, 0])  # (T, 4), continuous in time (the one deviation, see above)
-    velocity = qrot(r_rot[1:], positions[1:, 0] - positions[:-1, 0])  # (T-1, 3), quirk 4
-    r_velocity = qmul(r_rot[1:], qinv(r_rot[:-1]))  # (T-1, 4)
+    root_quat = _root_quats(face, smooth_forward=True)  # (T, 4), HumanML3D's IK with the heading smoothed
+    quats = _chain_quats(positions, root_quat[k:])  # (N, 22, 4)
+    cont6d = quat_to_cont6d(quats)  # (N, 22, 6)
+    r_rot = qfix(root_quat)[k:]  # (N, 4), continuous in time from frame 0 (the one deviation, see above)
+    velocity = qrot(r_rot[1:], positions[1:, 0] - positions[:-1, 0])  # (N-1, 3), quirk 4
+    r_velocity = qmul(r_rot[1:], qinv(r_rot[:-1]))  # (N-1, 4)
 
     local = positions.copy()
     local[..., 0] -= local[:, 0:1, 0]
     local[..., 2] -= local[:, 0:1, 2]
-    local = qrot(np.broadcast_to(r_rot[:, None], local.shape[:-1] + (4,)), local)  # (T, 22, 3)
+    local = qrot(np.broadcast_to(r_rot[:, None], local.shape[:-1] + (4,)), local)  # (N, 22, 3)
 
     root_y = local[:, 0, 1:2]
     yaw_vel = np.arcsin(np.clip(r_velocity[:, 2:3], -1.0, 1.0))  # quirk 3

@@ -13,9 +13,12 @@ buffer adds; ``delay_s`` reports the last message's.
 When the stream runs dry (the next frame is late), the pose holds on the newest frame and the clock
 waits for it, plus ``grow_s`` of margin for the next burst; the pose never goes back in time. When
 frames come faster than they play, so that a message would wait more than ``max_delay_s``, the clock
-jumps forward (``skips``): the added latency stays bounded. And when every message of the last four
-seconds waited more than twice ``grow_s``, the clock runs 3 % fast until that surplus is gone, so a delay
-learnt from one late burst does not stay for good. ``underruns`` counts the samples that
+jumps forward (``skips``): the added latency stays bounded. A message's *slack* is its wait less one frame
+period: the clock starts interpolating toward a message's first frame once the frame before it has played, so
+that is when the message is needed. When every message of the last four seconds had more than ``margin_s``
+(25 ms) of slack, the clock runs 3 % fast until the least of them has ``margin_s``, so neither the initial
+delay nor a delay learnt from one late burst stays for good: in the steady state the buffer holds the arrival
+jitter of the last four seconds, one frame period and ``margin_s``. ``underruns`` counts the samples that
 found the buffer dry.
 
 Conventions (those of the wire, SPEC.md section 1): positions and root in metres, Y up; rotations are
@@ -41,16 +44,18 @@ class PlayoutConfig:
     delay_s: float = 0.1  # delay of the first frame after its arrival (the added latency at the start)
     max_delay_s: float = 1.5  # no message waits longer than this: frames further ahead make the clock jump
     grow_s: float = 0.05  # after running dry the clock waits this much longer than the late frame
-    catch_up: float = 0.03  # when every message of the last ``catch_up_window_s`` waited more than 2 grow_s,
+    catch_up: float = 0.03  # when every message of the last ``catch_up_window_s`` had more slack than margin_s,
     # the clock runs this much faster (3 %: not visible) until the surplus is gone
     catch_up_window_s: float = 4.0
+    margin_s: float = 0.025  # the least slack catch-up keeps: room for a message later than any recent one
     fps: float = float(FPS)  # rate of the frames' frame_index (the worker's output rate)
     max_frames: int = 4096  # frames kept at most (the oldest go first)
 
     def __post_init__(self) -> None:
         if not (0 < self.rate <= 1000 and 0 <= self.delay_s <= self.max_delay_s <= 60 and self.fps > 0
-                and self.grow_s >= 0 and self.max_frames >= 2):
-            raise ValueError(f"bad playout config {self}: need 0 < rate <= 1000, 0 <= delay_s <= max_delay_s <= 60")
+                and self.grow_s >= 0 and self.max_frames >= 2 and 0 <= self.margin_s <= self.max_delay_s):
+            raise ValueError(f"bad playout config {self}: need 0 < rate <= 1000, 0 <= delay_s <= max_delay_s <= 60, "
+                             "0 <= margin_s <= max_delay_s")
 
 
 @dataclass(frozen=True)
@@ -142,7 +147,8 @@ class Playout:
         while self.lags and self.lags[0][0] < now - self.cfg.catch_up_window_s:
             self.lags.popleft()
         if self.lags[0][0] <= now - self.cfg.catch_up_window_s / 2:  # a window's worth of messages seen
-            self.surplus = max(min(w for _, w in self.lags) - self.shed - 2 * self.cfg.grow_s, 0.0)
+            slack = min(w for _, w in self.lags) - self.shed - 1.0 / self.cfg.fps  # the least recent slack
+            self.surplus = max(slack - self.cfg.margin_s, 0.0)
 
     def end(self) -> None:
         """The stream ended (closed, or a fatal error) without a final frames message: no more frames."""

@@ -320,7 +320,8 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
     already running elsewhere (e.g. ``morphostyle serve`` in its own process) instead of one in this process;
     the naive worker is then not run. ``playout_delays``: also the all-in latency with these initial delays of the
     paced client (seconds; from the same arrivals), as rows of their own. Returns our worker's numbers (ms):
-    socket and all-in p50 / p99, whether every frame arrived in order, and the all-in p50 / p99 per extra delay."""
+    socket and all-in p50 / p99, whether every frame arrived in order, the all-in p50 / p99 per extra delay, and
+    the socket latency's ``PARTS`` (p50, p99 each)."""
     from morphostyle.protocol.client import Client
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
@@ -351,23 +352,29 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
         got: dict[str, list] = {f"b{i}": [] for i in range(n)}
         arrivals: dict[str, list] = {f"b{i}": [] for i in range(n)}  # (monotonic time, frames)
         lat: list[float] = []
+        parts: list[tuple[float, float, float, float]] = []  # per message: (waiting, forward, finishing, transit) s
         closed = set()
 
-        def take(msg, now, got=got, sends=sends, lat=lat, closed=closed, arrivals=arrivals):
+        def take(msg, now, got=got, sends=sends, lat=lat, closed=closed, arrivals=arrivals, parts=parts):
             if isinstance(msg, m.Frames):
                 got[msg.stream].append(msg)
                 arrivals[msg.stream].append((time.monotonic(), msg))
                 ts = sends[msg.stream]
-                k = int(np.searchsorted(ts, msg.timings["recv"], side="right")) - 1
+                tm = msg.timings
+                k = int(np.searchsorted(ts, tm["recv"], side="right")) - 1
                 lat.append(now - ts[max(k, 0)])
+                parts.append((tm["start"] - tm["recv"], tm["end"] - tm["start"], tm["send"] - tm["end"],
+                              now - tm["send"]))
             elif isinstance(msg, m.Closed):
                 closed.add(msg.stream)
 
         t0 = time.time()
         for i in range(0, frames, window):
-            delay = t0 + (i + window - 1) / fps - time.time()
-            if delay > 0:
-                time.sleep(delay)
+            # until the next window is due, take frames as they arrive (as a paced client does; a sleep here
+            # would add up to a window period to every frame's latency)
+            while (delay := t0 + (i + window - 1) / fps - time.time()) > 0:
+                if (msg := c.recv(delay)) is not None:
+                    take(msg, time.time())
             for s in range(n):
                 sends[f"b{s}"].append(time.time())
                 c.send_window(f"b{s}", positions=walks[s][i : i + window])
@@ -389,17 +396,21 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
         # answers it by a paced client (60 Hz jitter buffer), every frame of every stream
         mono_off = time.time() - time.monotonic()
 
-        def all_in(delay_s: float | None, got=got, arrivals=arrivals, sends=sends, mono_off=mono_off) -> list[float]:
+        def all_in(delay_s: float | None, got=got, arrivals=arrivals, sends=sends, mono_off=mono_off,
+                   waits: list[float] | None = None) -> list[float]:
             out = []
             for sid in got:
                 play = played_at(arrivals[sid], delay_s=delay_s)
-                for f in got[sid]:
+                for (t_arr, f) in arrivals[sid]:
                     for fi, src in zip(f.frame_index, f.source_frame, strict=True):
                         if int(fi) in play and int(src) // window < len(sends[sid]):
                             out.append(play[int(fi)] + mono_off - sends[sid][int(src) // window])
+                            if waits is not None:
+                                waits.append(play[int(fi)] - t_arr)
             return out
 
-        allin = all_in(None)
+        buffer_waits: list[float] = []  # per frame: from its message's arrival to its play-out
+        allin = all_in(None, waits=buffer_waits)
         if name == "ours":
             extra_allin = {d: all_in(d) for d in playout_delays}
         c.close()
@@ -409,6 +420,13 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
         res[name] = (np.percentile(lat, 50), np.percentile(lat, 99), intact and stats_ok, behind,
                      np.percentile(allin, 50) if allin else float("nan"),
                      np.percentile(allin, 99) if allin else float("nan"))
+        if name == "ours":
+            split = np.asarray(parts).reshape(-1, 4) * 1e3  # (messages, 4) ms
+            parts_ms = {k: (float(np.percentile(split[:, i], 50)), float(np.percentile(split[:, i], 99)))
+                        for i, k in enumerate(PARTS)} if len(split) else {}
+            if buffer_waits:  # not part of the socket latency: what the paced client adds on top of it
+                parts_ms["playout wait (per frame)"] = (float(np.percentile(buffer_waits, 50) * 1e3),
+                                                        float(np.percentile(buffer_waits, 99) * 1e3))
     nan = float("nan")
     (o50, o99, ok, behind, a50, a99) = res["ours"]
     (n50, n99, nok, _, b50, b99) = res.get("naive", (nan, nan, None, nan, nan, nan))
@@ -434,7 +452,15 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
     return {"socket_p50_ms": o50 * 1e3, "socket_p99_ms": o99 * 1e3, "allin_p50_ms": a50 * 1e3,
             "allin_p99_ms": a99 * 1e3, "intact": bool(ok),
             "allin_by_delay_ms": {d * 1e3: (float(np.percentile(v, 50) * 1e3), float(np.percentile(v, 99) * 1e3))
-                                  for d, v in extra_allin.items() if v}}
+                                  for d, v in extra_allin.items() if v},
+            "parts_ms": parts_ms}
+
+
+# A frames message's socket latency, in parts (its ``timings``): waiting = from its last input's arrival to its
+# batch's model run (the queue, and the features of the batch's windows), forward = the batch's model run,
+# finishing = from the run's end to the send (every block of the batch is finished in one call), transit = to
+# the client's receipt.
+PARTS = ("waiting", "forward", "finishing", "transit")
 
 
 def serve_live(st, report: BenchReport, cfg: BenchConfig) -> None:

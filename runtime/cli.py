@@ -43,7 +43,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     cfg = WorkerConfig(bind=args.bind, pub=None if args.no_pub else args.pub, max_batch=args.max_batch,
                        heartbeat_s=args.heartbeat, curve_secret=args.curve_secret, curve_allow=args.curve_allow,
                        insecure=args.insecure, pub_hwm_frames=args.pub_hwm_frames,
-                       batch_budget_s=args.batch_budget_ms / 1000.0, stream_window=args.stream_window)
+                       batch_budget_s=args.batch_budget_ms / 1000.0,
+                       batch_budget_live_s=max(args.batch_budget_live_ms, args.batch_budget_ms) / 1000.0,
+                       stream_window=args.stream_window)
     session = None
     if args.record:
         session = SessionWriter(args.record, meta={"checkpoint": st.checkpoint_id, "device": str(st.device),
@@ -212,6 +214,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "finishing); the worker reads its sockets between batches, so a live window waits about one "
                         "batch (default %(default)g; 0: no time bound; with only chunk streams open a batch is "
                         "--max-batch windows)")
+    p.add_argument("--batch-budget-live-ms", type=float, default=WorkerConfig.batch_budget_live_s * 1000.0,
+                   help="the same bound while stream-mode windows fill the batch: a wave of live windows that arrived "
+                        "together runs as one batch up to this (default %(default)g; at least --batch-budget-ms)")
     p.add_argument("--stream-window", type=int, default=WorkerConfig.stream_window,
                    help="stream mode (live): feature rows (20 fps) one model window spans, at least hop + lookahead; "
                         "shorter is cheaper per hop (default %(default)s; see docs/runtime.md 'live window')")

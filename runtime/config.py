@@ -45,6 +45,9 @@ class WorkerConfig:
     batch_budget_s: float = 0.04  # while a stream-mode stream is open: one batch's estimated seconds (model +
     #                               finishing), the sockets read between batches, so a live window waits about
     #                               one batch, not every waiting window (0, or chunk streams only: max_batch)
+    batch_budget_live_s: float = 0.08  # ... while stream-mode windows fill the batch: a wave of live windows that
+    #                                    arrived together runs as one batch up to this (splitting it only delays its
+    #                                    last windows by a second forward pass); chunk windows keep to batch_budget_s
     tick_s: float = 0.002  # longest idle wait of the event loop between polls, seconds
     linger_ms: int = 1000  # socket linger at shutdown (bounded)
     sndhwm: int = 10000  # ZeroMQ send high-water mark per peer (messages)
@@ -84,5 +87,7 @@ class WorkerConfig:
             raise ConfigError("hard_max_message_bytes must be >= limits.max_message_bytes")
         if not 0 < self.probe_s <= 3600 or self.offload_threads < 1:
             raise ConfigError("probe_s must be in (0, 3600] and offload_threads >= 1")
-        if not (0 <= self.batch_budget_s <= 60 and 0 < self.drain_budget_s <= 60):
-            raise ConfigError("batch_budget_s must be in [0, 60] and drain_budget_s in (0, 60] seconds")
+        if not (0 <= self.batch_budget_s <= 60 and 0 < self.drain_budget_s <= 60
+                and self.batch_budget_s <= self.batch_budget_live_s <= 60):
+            raise ConfigError("batch_budget_s must be in [0, 60], batch_budget_live_s in [batch_budget_s, 60] and "
+                              "drain_budget_s in (0, 60] seconds")

@@ -150,6 +150,7 @@ class StreamPipeline:
         self.n_frames = 0  # canonical frames (or feature rows) received
         self._buf = np.zeros((0, NUM_JOINTS, 3))  # canonical frames [buf_start, n_frames) or rows (..., 263)
         self._buf_start = 0
+        self._bones = np.zeros((0, NUM_JOINTS, 3))  # uniform_bones of frames [buf_start, buf_start + len): once each
         self.jobs_made = 0
         self.jobs_done = 0
         self.flushed = False
@@ -274,7 +275,9 @@ class StreamPipeline:
         pos = self._buf[a:b]  # (c + W + 1, 22, 3)
         assert a >= 0 and len(pos) == b - a, "buffer trimmed too early"
         with np.errstate(all="ignore"):
-            feats = F.extract_features(pos)[c:]  # (W, 263)
+            if len(self._bones) < b:  # each frame's uniform bones once, however many windows read it
+                self._bones = np.concatenate([self._bones, F.uniform_bones(self._buf[len(self._bones) : b])])
+            feats = F.extract_features(pos, first_row=c, bones=self._bones[a:b])  # (W, 263) = rows c.. of pos's
         if not np.isfinite(feats).all() or np.abs(feats).max() > 1e4:
             raise ProtocolError(E.INPUT_MISMATCH, f"stream {self.stream!r}: the source motion gives no valid "
                                                   "features (check units, scale and the rig)")
@@ -329,6 +332,7 @@ class StreamPipeline:
         keep = max(self.jobs_done * self.hop - CHUNK - self.past_context - 1, 0)
         if keep > self._buf_start:
             self._buf = self._buf[keep - self._buf_start :]
+            self._bones = self._bones[keep - self._buf_start :]
             self._buf_start = keep
 
     def _block(self, done: W.Finished, job: Job) -> Block:

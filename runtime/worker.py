@@ -7,9 +7,10 @@ thread runs the event loop: drain inbound messages (at most ``max_messages_per_t
 with the peer limits the worker declared (``protocol.codec``, the only place bytes become messages),
 check the connection's sequence numbers, serve it (``handlers``: one per client message class), then
 run one batch of the model windows that became ready (round-robin over connections; while a
-stream-mode stream is open, as many as fit ``batch_budget_s`` at the measured cost per window; one
-``Stylizer.stylize_windows`` call), send its frames, and go back to the sockets. A batch cannot be
-interrupted, so bounding it bounds what one connection's work adds to a live stream's latency.
+stream-mode stream is open, as many as fit ``batch_budget_s`` at the measured cost per window, or
+``batch_budget_live_s`` for stream-mode windows; one ``Stylizer.stylize_windows`` call), send its frames,
+and go back to the sockets. A batch cannot be interrupted, so bounding it bounds what one connection's
+work adds to a live stream's latency.
 Anything a peer gets wrong is answered with a typed ``error`` and changes nothing else; a failure
 inside one stream's computation closes that stream (``internal``, fatal) and no other. Connections
 silent for ``idle_factor * heartbeat_s`` lose their streams (``closed``, reason ``idle``). ``stop()``
@@ -574,10 +575,12 @@ class Worker:
         self._router.send_multipart([ident, *encode(Sequencer(self.clock).stamp(err))], copy=False)
 
     def _run_batches(self, all_waiting: bool = False) -> None:
-        """Run one batch of waiting windows (round-robin over connections; about ``batch_budget_s`` long while
-        a stream-mode stream is open, else up to ``max_batch``); every waiting window with ``all_waiting``."""
+        """Run one batch of waiting windows (round-robin over connections; while a stream-mode stream is open
+        about ``batch_budget_s`` long, or ``batch_budget_live_s`` as stream-mode windows fill it, else up to
+        ``max_batch``); every waiting window with ``all_waiting``."""
         cfg = self.config
         budget = cfg.batch_budget_s if self._live_streams() else 0.0  # chunk streams only: whole batches
+        limit = {"chunk": budget, "stream": cfg.batch_budget_live_s if budget > 0 else 0.0}  # by the job's mode
         while self.pending:
             batch: list[Job] = []
             runs, explored = 0, False
@@ -590,7 +593,7 @@ class Worker:
                 need = runs_needed(job)
                 by_mode[job.pipe.mode] += need
                 est = sum(self.run_cost[k].estimate(n) for k, n in by_mode.items())  # the batch with this job
-                if batch and (runs + need > cfg.max_batch or (not all_waiting and 0 < budget < est)):
+                if batch and (runs + need > cfg.max_batch or (not all_waiting and 0 < limit[job.pipe.mode] < est)):
                     if runs + need > cfg.max_batch or explored:
                         break
                     self.budget_breaks += 1

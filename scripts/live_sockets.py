@@ -74,12 +74,15 @@ def main(argv: list[str] | None = None) -> int:
                **{k: round(got[k], 1) for k in ("socket_p50_ms", "socket_p99_ms", "allin_p50_ms", "allin_p99_ms")},
                "algorithmic_ms": (hop + look) * 50, "intact": got["intact"],
                "playout_delays": {f"{d:g} ms": f"p50 {p50:.0f} ms, p99 {p99:.0f} ms"
-                                  for d, (p50, p99) in got["allin_by_delay_ms"].items()}}
+                                  for d, (p50, p99) in got["allin_by_delay_ms"].items()},
+               "parts_ms": {k: [round(p50, 1), round(p99, 1)] for k, (p50, p99) in got["parts_ms"].items()}}
         intact = row["intact"]
         rows.append(row)
         print(f"| {hop} / {look} | {win} | {row['socket_p50_ms']:.0f} / {row['socket_p99_ms']:.0f} ms | "
               f"{row['allin_p50_ms']:.0f} / {row['allin_p99_ms']:.0f} ms | {row['algorithmic_ms']} ms | {intact} |"
               + "".join(f" initial delay {k}: {v} |" for k, v in row["playout_delays"].items()), flush=True)
+        print("    socket latency in parts, p50 / p99: " + ", ".join(
+            f"{k} {a:.0f} / {b:.0f} ms" for k, (a, b) in row["parts_ms"].items()), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0

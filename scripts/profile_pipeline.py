@@ -5,7 +5,8 @@
 
 Prints, as JSON: the wall time of stream mode (hop 4, lookahead 2, 4 streams x 10 s) and chunk mode (16 streams
 x 30 s), best of three, and the shares of finishing (``windows.finish_blocks``), feature extraction
-(``features.extract_features``) and the forward pass (``Stylizer.stylize_windows``) in a cProfile of the stream
+(``features.extract_features`` and the per-frame ``features.uniform_bones``) and the forward pass
+(``Stylizer.stylize_windows``) in a cProfile of the stream
 run (the docs/runtime.md table "Where stream-mode time goes").
 """
 
@@ -44,8 +45,9 @@ def main(argv: list[str] | None = None) -> int:
 
     total = cum("simulate")
     out["profiled stream run, s"] = round(total, 2)
-    for part, fn in (("finishing", "finish_blocks"), ("features", "extract_features"), ("forward", "stylize_windows")):
-        out[f"share: {part}"] = f"{100 * cum(fn) / total:.0f} %"
+    for part, fns in (("finishing", ("finish_blocks",)), ("features", ("extract_features", "uniform_bones")),
+                      ("forward", ("stylize_windows",))):
+        out[f"share: {part}"] = f"{100 * sum(cum(fn) for fn in fns) / total:.0f} %"
     print(json.dumps(out, indent=1))
     return 0
 

@@ -146,3 +146,41 @@ def test_blockwise_recovery_equals_whole_recovery():
         parts.append(pos)
     assert np.abs(np.concatenate(parts) - whole).max() < 1e-9
     assert np.allclose([state.x, state.z], F.recover_all_frames(feats)[-1, 0, [0, 2]])
+
+
+def _turning(t=80):
+    """One and a quarter turns on the spot (the heading crosses 180 degrees: the root yaw's sign fix)."""
+    sk = canonical_skeleton()
+    aa = np.zeros((t, 22, 3))
+    aa[:, 0, 1] = np.linspace(0.0, 2.5 * np.pi, t)
+    aa[:, 1, 0] = 0.4 * np.sin(np.linspace(0, 6 * np.pi, t))
+    q = qnormalize(axis_angle_to_quat(aa))
+    root = np.stack([np.zeros(t), np.ones(t), 0.01 * np.arange(t)], -1)
+    return forward_kinematics(q, root, sk.offsets, sk.parents)[0]
+
+
+@pytest.mark.parametrize("motion", ["walk", "turning"])
+@pytest.mark.parametrize("k", [1, 17, 58])
+def test_rows_from_first_row_are_the_whole_windows_rows(motion, k):
+    """A stream window's rows (``first_row``, bones computed piecewise as a stream does) are exactly the rows
+    extraction over the whole window gives: the floor, facing and smoothed heading still come from every frame."""
+    pos = _walk(t=60, seed=2) if motion == "walk" else _turning(60)
+    whole, placed = F.extract_features(pos, return_positions=True)
+    bones = np.concatenate([F.uniform_bones(pos[i : i + 7]) for i in range(0, len(pos), 7)])  # (60, 22, 3)
+    assert np.array_equal(bones, F.uniform_bones(pos))
+    assert np.array_equal(F.extract_features(pos, first_row=k), whole[k:])
+    rows, rows_placed = F.extract_features(pos, first_row=k, bones=bones, return_positions=True)
+    assert np.array_equal(rows, whole[k:]) and np.array_equal(rows_placed, placed[k:])
+    # the frames before k matter: dropping them changes the rows (floor, facing, heading)
+    assert not np.allclose(F.extract_features(pos[k:]), whole[k:], atol=1e-6)
+
+
+def test_first_row_and_bones_out_of_range_are_errors():
+    pos = _walk(t=10)
+    for k in (-1, 9):
+        with pytest.raises(ValueError, match="first_row"):
+            F.extract_features(pos, first_row=k)
+    with pytest.raises(ValueError, match="bones"):
+        F.extract_features(pos, bones=np.zeros((9, 22, 3)))
+    with pytest.raises(ValueError, match="bones"):
+        F.extract_features(pos, uniform=False, bones=F.uniform_bones(pos))

@@ -112,3 +112,26 @@ def test_bad_config_is_refused():
         PlayoutConfig(rate=0)
     with pytest.raises(ValueError):
         PlayoutConfig(delay_s=2.0, max_delay_s=1.0)
+
+
+def test_the_steady_state_buffer_is_the_recent_jitter_one_frame_and_the_margin():
+    """Hop-sized bursts (2 frames every 0.1 s) with 20 ms of jitter: catch-up sheds the initial delay until the
+    least-waiting message of the last seconds waits one frame period plus ``margin_s``, and nothing runs dry."""
+    cfg = PlayoutConfig(rate=60.0, delay_s=0.1, margin_s=0.025)
+    p = Playout(cfg)
+    rng = np.random.default_rng(1)
+    arrivals = [(0.1 * k + 0.07 + rng.uniform(0, 0.02), frames(2 * k, 2)) for k in range(200)]  # 20 s
+    waits, t, a = [], 0.0, 0
+    while t < 20.0:
+        while a < len(arrivals) and arrivals[a][0] <= t:
+            p.push(arrivals[a][1], arrivals[a][0])
+            waits.append((arrivals[a][0], p.delay_s))
+            a += 1
+        p.sample(t)
+        t += 1 / 60
+    late = [w for at, w in waits if at > 14.0]
+    assert p.underruns == 0
+    assert 1 / 20 + cfg.margin_s - 0.005 <= min(late) <= 1 / 20 + cfg.margin_s + 0.005
+    assert max(late) <= 1 / 20 + cfg.margin_s + 0.02 + 0.005  # plus the jitter, not the initial 0.1 s
+    with pytest.raises(ValueError, match="margin_s"):
+        PlayoutConfig(margin_s=-0.01)

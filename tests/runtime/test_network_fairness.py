@@ -124,6 +124,26 @@ def test_chunk_streams_alone_are_batched_whole_and_a_live_stream_bounds_the_batc
             c.close()
 
 
+def test_live_windows_fill_a_batch_up_to_the_live_budget_and_chunk_windows_keep_to_the_batch_budget(st, walk):
+    """Stream-mode windows waiting together run as one batch while it fits ``batch_budget_live_s`` (splitting
+    them only delays the last); with that budget as small as ``batch_budget_s`` they run one a batch."""
+    for live_budget, many in ((1.0, True), (0.001, False)):
+        with start(st, batch_budget_s=0.001, batch_budget_live_s=live_budget) as w:
+            c = Client(w.endpoint)
+            sids = [f"l{i}" for i in range(6)]
+            for sid in sids:
+                c.open_stream(sid, fps=20.0, mode="stream", hop=2, lookahead=0)
+            for sid in sids:
+                c.send_window(sid, positions=walk[:25])  # 24 rows: 12 hops a stream, 72 windows in all
+            n = 0
+            while n < 72 and (msg := c.recv(60)) is not None:
+                n += isinstance(msg, m.Frames)
+            assert n == 72 and w.windows_run == 72
+            assert (w.windows_run / w.batches >= 3) == many and (w.windows_run / w.batches < 2) == (not many), (
+                live_budget, w.batches)
+            c.close()
+
+
 def test_stream_slots_are_reserved_for_newcomers(st):
     with start(st) as w:
         hogs = [Client(w.endpoint) for _ in range(4)]
@@ -248,6 +268,7 @@ def test_budgets_out_of_range_are_config_errors():
     from morphostyle.errors import ConfigError
 
     for bad in ({"batch_budget_s": -0.01}, {"batch_budget_s": 1e9}, {"drain_budget_s": 0.0},
+                {"batch_budget_s": 0.05, "batch_budget_live_s": 0.04}, {"batch_budget_live_s": 1e9},
                 {"stream_window": 4}, {"stream_window": 197}):
         with pytest.raises(ConfigError):
             WorkerConfig(**bad)

@@ -121,6 +121,24 @@ def test_output_does_not_depend_on_how_the_input_is_split(st, walk):
     assert np.allclose(outs[0], outs[1], atol=1e-5) and np.allclose(outs[0], outs[2], atol=1e-5)
 
 
+@pytest.mark.parametrize("mode", ["chunk", "stream"])
+def test_a_jobs_features_are_its_windows_whatever_was_computed_before(st, walk, mode):
+    """Each frame's uniform bones are computed once and kept (``uniform_bones``); a job's features are still
+    exactly those of extracting its window with its past context from scratch."""
+    from morphostyle.motion import features as F
+
+    kw = {"hop": 3, "lookahead": 2} if mode == "stream" else {}
+    pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode=mode, **kw)
+    positions = walk.astype(np.float64)
+    _, jobs = run(st, pipe, walk, [4, 1, 7] * 200)
+    assert len(jobs) >= (3 if mode == "chunk" else 100)
+    for j in jobs:
+        if j.start == j.stop:
+            continue
+        c = min(j.start, pipe.past_context)
+        assert np.array_equal(j.feats, F.extract_features(positions[j.start - c : j.stop + 1])[c:].astype(np.float32))
+
+
 def test_stream_mode_latency_and_continuity(st, walk):
     pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode="stream",
                           hop=20, lookahead=8)
