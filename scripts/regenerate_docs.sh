@@ -19,8 +19,9 @@ V1=model/weights/v1
 ABL=(--ablations "$V1/ablations" --ablations "$V1/sweeps" --ablation "paper-design=$V1/paper-design"
      --ablation "frozen-decoder-film=$V1/film")
 [ -d "$V1/film-tune" ] && ABL+=(--ablation "film-tune-v1=$V1/film-tune")
-# the branch shipped before the current one, on the same backbone
-[ -d model/weights/film-tune-p4 ] && ABL+=(--ablation "film-tune-p4=model/weights/film-tune-p4")
+# the branch shipped before the current one (on the backbone before, fsq8-long/), and the one before that
+[ -d model/weights/fsq8-long ] && ABL+=(--ablation "fsq8-long=model/weights/fsq8-long")
+[ -d model/weights/fsq8-long/film-tune-p4 ] && ABL+=(--ablation "film-tune-p4=model/weights/fsq8-long/film-tune-p4")
 $PY -m morphostyle.cli eval --report docs "${ABL[@]}" --no-progress
 $PY scripts/feet_report.py
 $PY scripts/render_results.py

@@ -45,7 +45,7 @@ from morphostyle.motion import features as F
 from morphostyle.motion.data.labels import STYLES
 from morphostyle.motion.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton
 
-VARIANT_DIRS = (WEIGHTS_DIR / "v1",)  # shipped variants on an earlier backbone, each folder with its backbone
+VARIANT_DIRS = (WEIGHTS_DIR / "fsq8-long", WEIGHTS_DIR / "v1")  # variants on earlier backbones, each with its own
 
 
 def batch_bucket(n: int) -> int:
