@@ -11,7 +11,7 @@ import torch
 from morphostyle.motion import features as F
 from morphostyle.motion.kinematics import depth_levels, fit_branch_rest, forward_kinematics, inverse_kinematics
 from morphostyle.motion.rotations import qbetween, qinv, qmul
-from morphostyle.motion.skeleton import KINEMATIC_CHAIN, PARENTS, RAW_OFFSETS, canonical_skeleton
+from morphostyle.motion.skeleton import FACE_JOINTS, KINEMATIC_CHAIN, PARENTS, RAW_OFFSETS, canonical_skeleton
 from morphostyle.runtime.synth import synthetic_walk
 
 
@@ -22,7 +22,7 @@ def _clip(n: int = 120, noise: float = 0.01) -> np.ndarray:
 
 def _hml_ik_walk(joints: np.ndarray) -> np.ndarray:
     """HumanML3D's own chain walk (the reference the vectorised IK replaces), smooth_forward False."""
-    forward = F._ik_forward(joints, False)
+    forward = F._ik_forward(joints[:, list(FACE_JOINTS)], False)  # the face joints (T, 4, 3)
     root = qbetween(forward, np.broadcast_to(np.array([0.0, 0.0, 1.0]), forward.shape))
     root[0] = (1.0, 0.0, 0.0, 0.0)
     quats = np.zeros(joints.shape[:-1] + (4,))
