@@ -256,12 +256,17 @@ def facing_rotation(pose: np.ndarray) -> np.ndarray:
 
 def normalize_placement(positions: np.ndarray) -> np.ndarray:
     """Floor at y = 0 (lowest joint over the clip), root xz at the origin and facing +Z at frame 0."""
+    positions, root_xz, q = _placement(positions)
+    return qrot(np.broadcast_to(q, positions.shape[:-1] + (4,)), positions - root_xz)
+
+
+def _placement(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``normalize_placement``'s parts: a copy of positions (T, 22, 3) with the floor at y = 0, the xz (3,)
+    of frame 0's root to subtract, and the yaw (4,) that then turns frame 0 to face +Z."""
     positions = np.array(positions, dtype=np.float64)
     positions[..., 1] -= positions.min(axis=0).min(axis=0)[1]
     root_xz = positions[0, 0] * np.array([1.0, 0.0, 1.0])
-    positions = positions - root_xz
-    q = facing_rotation(positions[0])
-    return qrot(np.broadcast_to(q, positions.shape[:-1] + (4,)), positions)
+    return positions, root_xz, facing_rotation(positions[0] - root_xz)
 
 
 def foot_contacts(positions: np.ndarray, threshold: float = FEET_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
@@ -306,10 +311,7 @@ def extract_features(
     if uniform:
         positions = uniform_skeleton(positions, bones=bones)  # (T, 22, 3)
     if place:  # normalize_placement, applied to the frames used: floor and facing from all T frames
-        positions = np.array(positions)  # (T, 22, 3)
-        positions[..., 1] -= positions.min(axis=0).min(axis=0)[1]
-        root_xz = positions[0, 0] * np.array([1.0, 0.0, 1.0])
-        q = facing_rotation(positions[0] - root_xz)  # (4,)
+        positions, root_xz, q = _placement(positions)  # (T, 22, 3), (3,), (4,)
 
         def placed(p: np.ndarray) -> np.ndarray:
             return qrot(np.broadcast_to(q, p.shape[:-1] + (4,)), p - root_xz)
