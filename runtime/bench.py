@@ -310,6 +310,13 @@ def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0,
     return out
 
 
+# A frames message's socket latency, in parts (its ``timings``): waiting = from its last input's arrival to its
+# batch's model run (the queue, and the features of the batch's windows), forward = the batch's model run,
+# finishing = from the run's end to the send (every block of the batch is finished in one call), transit = to
+# the client's receipt.
+PARTS = ("waiting", "forward", "finishing", "transit")
+
+
 def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | None = None,
             look: int | None = None, label: str | None = None, window: int = 3, stream_window: int | None = None,
             naive: bool = True, endpoint: str | None = None, playout_delays: tuple[float, ...] = ()) -> dict:
@@ -455,12 +462,6 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
                                   for d, v in extra_allin.items() if v},
             "parts_ms": parts_ms}
 
-
-# A frames message's socket latency, in parts (its ``timings``): waiting = from its last input's arrival to its
-# batch's model run (the queue, and the features of the batch's windows), forward = the batch's model run,
-# finishing = from the run's end to the send (every block of the batch is finished in one call), transit = to
-# the client's receipt.
-PARTS = ("waiting", "forward", "finishing", "transit")
 
 
 def serve_live(st, report: BenchReport, cfg: BenchConfig) -> None:
