@@ -229,7 +229,8 @@ def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alph
     reference of every other such style from ``dataset`` (rotating through that style's clips); B's
     requested-style rate and the content classifier's accuracy on the outputs (and on the same pairs at
     alpha 0, the plain reconstruction), and how often the reference's code lands nearest (cosine) the preset
-    of its own style. ``alpha`` None: the branch's own default."""
+    of its own style; and B's rate on the held-out clips themselves (``real_own_style_b``: what the judge can
+recognise of those performers' styles at all). ``alpha`` None: the branch's own default."""
     from morphostyle.errors import DataError
     from morphostyle.model.checkpoint import read_checkpoint
 
@@ -279,11 +280,21 @@ def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alph
         return hits / max(len(items), 1), content_hits / max(content_n, 1)
 
     (sra, content), (sra0, content0) = score(a), score(0.0)
+    # the judge's own reach: how often B (trained without the dataset) names the style of the held-out clips as
+    # they were performed. Outputs that carry a held-out reference's style as its performer showed it are
+    # recognised about as often; a rate above it needs outputs more typical of a style than the real clips.
+    real_hits = 0
+    for k in range(0, len(held), batch):
+        wins = [cache.load(c["clip_id"])["features"][:EVAL_WINDOW] for c in held[k : k + batch]]
+        for c, w in zip(held[k : k + batch], wins, strict=True):
+            n = max(4, len(w) - len(w) % 4)
+            real_hits += STYLES[int(clf_b(st.normalize(w[:n])[None]).argmax(1))] == c["style"]
     names = [n for n in shared if n in st.presets]
     near = [nearest_preset(st, names, codes[c["clip_id"]]) == c["style"] for c in held]
     return {"dataset": dataset, "alpha": a, "styles": shared, "clips": len(held), "pairs": len(items),
             "sra_requested": sra, "content_accuracy": content,
             "plain": {"sra_requested": sra0, "content_accuracy": content0},  # the same pairs at alpha 0
+            "real_own_style_b": real_hits / max(len(held), 1),  # B on the held-out clips themselves (its reach)
             "nearest_preset_accuracy": float(np.mean(near)) if near else 0.0, "chance": 1 / max(len(shared), 1)}
 
 

@@ -313,3 +313,4 @@ def test_lodo_part_needs_weights_trained_without_the_dataset(tmp_path, cache):
     assert set(r["styles"]) <= set(STYLES) and "happy" not in r["styles"]  # only styles the other datasets have
     assert 0.0 <= r["sra_requested"] <= 1.0 and 0.0 <= r["nearest_preset_accuracy"] <= 1.0
     assert set(r["plain"]) == {"sra_requested", "content_accuracy"}  # the same pairs at alpha 0, for scale
+    assert 0.0 <= r["real_own_style_b"] <= 1.0
