@@ -50,13 +50,23 @@ class FootLockConfig:
     max_drift: float = 0.30  # metres: a lock whose free position moved further away is released
     max_reach: float = 0.99  # fraction of the leg's length the IK may stretch it to
     max_rise: float = 0.01  # metres per frame the body may rise back after it was lowered to reach a locked foot
+    max_drop: float = math.inf  # metres: the most the body is lowered to reach a locked foot (beyond it the foot
+    # trails the leg's reach)
+    free_drop: bool = True  # a foot that is not locked moves down with a lowered body (False: it keeps its height)
+    clearance: float = 0.0  # metres: a free foot moving at ``clearance_speed`` or faster keeps its lowest joint
+    # this far above the floor (slower: proportionally less), so a swinging foot does not skim along the floor
+    clearance_speed: float = 1.0  # m/s: the horizontal toe speed at which the full clearance applies
     floor: float = 0.0  # height of the floor plane (metres)
+    fps: float = 20.0  # frame rate of the positions (for the feet's speeds)
 
 
 @dataclass(frozen=True)
 class RootTrackConfig:
     max_speed: float = 1.0  # metres per second: the largest horizontal correction speed
     gain: float = 0.25  # fraction of the remaining offset corrected per frame (below the speed bound)
+    feed_forward: bool = False  # also apply the wanted offset's rate of change (low-passed at ``ff_cutoff``), so
+    # a performer who keeps moving faster (or slower) than the model's avatar is followed without a lag that grows
+    ff_cutoff: float = 0.0  # Hz: the low-pass of that rate (0: none; lower keeps more of the style's own sway)
 
 
 class ContactGate:
@@ -164,6 +174,7 @@ class FootLocker:
         self.gates = [ContactGate(self.cfg) for _ in range(4)]  # l ankle, l toe, r ankle, r toe
         self.locks = [_Lock() for _ in range(4)]
         self.drop = 0.0  # how far the body is lowered now so that the legs reach their locked feet
+        self.last_toes: np.ndarray | None = None  # (2, 3) the toes' goals in the previous frame (their speed)
 
     def process(self, positions: np.ndarray, contacts: np.ndarray, lengths: np.ndarray | None = None) -> np.ndarray:
         """(T, 22, 3) positions, (T, 4) contacts -> (T, 22, 3) with feet locked and above the floor.
@@ -208,7 +219,7 @@ class FootLocker:
         cl = c.tolist()
         bl = bones[:, [TOES[0], TOES[1], KNEES[0], KNEES[1], ANKLES[0], ANKLES[1]]].tolist()
         goals = np.empty((n, 2, 2, 3))
-        locked = np.zeros((n, 2), bool)
+        locked = np.zeros((n, 2))  # each foot's lock weight (0: free)
         drops = np.empty(n)
         for t in range(n):
             f, ct, b = feet[t], cl[t], bl[t]
@@ -241,8 +252,8 @@ class FootLocker:
                     u = _unit3(tg[0] - ag[0], tg[1] - ag[1], tg[2] - ag[2])
                     tg = tuple(ag[i] + l_foot * u[i] for i in range(3))
                 goals[t, side, 0], goals[t, side, 1] = ag, tg
-                on_foot = max(la.weight, lt.weight) > 0
-                locked[t, side] = on_foot
+                locked[t, side] = max(la.weight, lt.weight)
+                on_foot = locked[t, side] > 0
                 if on_foot:  # how far the body must come down for this leg to reach its locked ankle
                     hip = hips[t][side]
                     vx, vy, vz = ag[0] - hip[0], ag[1] - hip[1], ag[2] - hip[2]
@@ -251,21 +262,35 @@ class FootLocker:
                     if h2 < reach * reach:
                         need = max(need, -vy - math.sqrt(reach * reach - h2))
             # lower the body (never raise it faster than max_rise) until both legs reach their locked ankles
-            self.drop = max(need, self.drop - cfg.max_rise, 0.0)
+            self.drop = min(max(need, self.drop - cfg.max_rise, 0.0), cfg.max_drop)
             drops[t] = self.drop
         return goals, locked, drops
 
     def _reach(self, p: np.ndarray, goals: np.ndarray, locked: np.ndarray, drops: np.ndarray,
                bones: np.ndarray) -> None:
         """Every frame at once: the body lowered, the floor, the legs' IK to their goals; p (T, 22, 3) in place."""
-        floor = self.cfg.floor
+        floor, cfg = self.cfg.floor, self.cfg
+        goal_toes = goals[:, :, 1]  # (T, 2, 3) where each toe goes (locks blended in), before any lift
+        lift = np.zeros((len(p), 2))  # (T, 2) the clearance each foot keeps
+        if cfg.clearance > 0:
+            prev = goal_toes[:1] if self.last_toes is None else self.last_toes[None]
+            step = np.diff(np.concatenate([prev, goal_toes]), axis=0)[..., [0, 2]]  # (T, 2, 2)
+            speed = np.linalg.norm(step, axis=-1) * cfg.fps  # (T, 2) m/s
+            lift = cfg.clearance * np.minimum(speed / cfg.clearance_speed, 1.0) * (locked < 1.0)  # not while held
+        self.last_toes = goal_toes[-1].copy()
         p[:, :, 1] -= drops[:, None]
         for side in (0, 1):
             hip, knee, ankle, toe = HIPS[side], KNEES[side], ANKLES[side], TOES[side]
             a_goal, t_goal = goals[:, side, 0].copy(), goals[:, side, 1].copy()  # (T, 3)
-            free = ~locked[:, side]  # a free foot moves down with the body
-            a_goal[free, 1] -= drops[free]
-            t_goal[free, 1] -= drops[free]
+            if self.cfg.free_drop:
+                free = locked[:, side] == 0  # a free foot moves down with the body
+                a_goal[free, 1] -= drops[free]
+                t_goal[free, 1] -= drops[free]
+            low = np.minimum(a_goal[:, 1], t_goal[:, 1])  # (T,) the foot's lowest joint
+            up = np.where(lift[:, side] > 0, np.maximum(floor + lift[:, side] - low, 0.0), 0.0)  # a free, moving
+            # foot keeps its clearance
+            a_goal[:, 1] += up
+            t_goal[:, 1] += up
             a_goal[:, 1] = np.maximum(a_goal[:, 1], floor)  # the floor: neither foot joint below it
             t_goal[:, 1] = np.maximum(t_goal[:, 1], floor)
             l_foot = bones[:, toe][:, None]  # (T, 1)
@@ -293,6 +318,8 @@ class RootTracker:
     fps: float
     cfg: RootTrackConfig = field(default_factory=RootTrackConfig)
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the correction applied last frame
+    last_want: np.ndarray | None = None  # the offset the last frame wanted (feed_forward)
+    rate: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the (low-passed) change of the wanted offset
 
     def process(self, positions: np.ndarray, reference_root: np.ndarray) -> np.ndarray:
         """(T, 22, 3) positions, (T, 3) reference root (the performer's pelvis) -> translated positions."""
@@ -300,11 +327,20 @@ class RootTracker:
         step_max = self.cfg.max_speed / self.fps
         for t in range(len(out)):
             want = np.array([reference_root[t, 0] - positions[t, 0, 0], 0.0, reference_root[t, 2] - positions[t, 0, 2]])
-            delta = (want - self.offset) * self.cfg.gain
+            ahead = self.offset
+            if self.cfg.feed_forward and self.last_want is not None:
+                rate = want - self.last_want  # (3,) the gap's change this frame
+                if self.cfg.ff_cutoff > 0:
+                    k = 1.0 / (1.0 + self.fps / (2.0 * math.pi * self.cfg.ff_cutoff))
+                    rate = self.rate + k * (rate - self.rate)
+                self.rate = rate
+                ahead = self.offset + rate  # where the offset goes if the gap keeps changing so
+            delta = ahead - self.offset + (want - ahead) * self.cfg.gain
             n = float(np.linalg.norm(delta))
             if n > step_max:
                 delta *= step_max / n
             self.offset = self.offset + delta
+            self.last_want = want
             out[t] += self.offset
         return out
 

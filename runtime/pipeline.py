@@ -301,7 +301,7 @@ class StreamPipeline:
         out = outs[0].astype(np.float64) if job.weights is None else W.mix(outs[0], outs[1], job.weights)  # (W, 263)
         rows = self.crossfade.rows(job.span, out)  # (N, 263)
         reference = self._reference(len(rows) + int(job.final))  # (N [+1], 3) or None
-        contacts = job.feats[job.emit_from - job.start :][: len(rows), -4:] if len(rows) else None  # (N, 4) input's
+        source = job.feats[job.emit_from - job.start :][: len(rows)] if len(rows) else None  # (N, 263) input's
         self._trim()
         if len(rows) == 0:
             return None
@@ -309,7 +309,7 @@ class StreamPipeline:
         old_len = (job.fade.old.body if job.weights is not None else job.params.body).skeleton.bone_lengths
         lengths = W.mix(np.broadcast_to(old_len, (len(rows), NUM_JOINTS)), skeleton.bone_lengths, w)  # (N, 22)
         self.begun_next += len(rows) + int(job.final)
-        return self.finisher.prepare(rows, lengths, skeleton, job.final, reference, contacts)
+        return self.finisher.prepare(rows, lengths, skeleton, job.final, reference, source)
 
     def complete_end(self, job: Job, done: W.Finished) -> Block:
         """The finished frames of ``complete_begin``'s block -> the job's ``Block``."""

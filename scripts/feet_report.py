@@ -1,15 +1,15 @@
 """Feet, floor, root and rest-pose measures of the shipped model's output on real clips, offline and streamed.
 
     python scripts/feet_report.py [--cache DIR] [--clips 3] [--out docs/feet.json] [--quick] [--weights DIR]
-        [--split test|val|train]
+        [--split test|val|train] [--contacts input|output] [--lock KEY=VALUE ...] [--track KEY=VALUE ...]
 
 Clips: the Bandai test split's (``--split``) walks and runs (every walk/run content), the CMU clips (another rig,
-other performers), and for stillness the Bandai test takes whose root barely moves (raise-up and
-wave contents). Bodies neutral, child, tall; every style preset at the default alpha. Each preset
-x body gets ``--clips`` walk/run clips (rotating through the list, so every clip is used) and one
-CMU clip. Every output is made twice: offline (``Stylizer.stylize``) and streamed in stream mode
-through the worker's own per-stream pipeline in-process (``runtime.pipeline.StreamPipeline``, hop 10,
-lookahead 10, 3-frame windows of positions).
+other performers), and for stillness the Bandai takes of the split that move least (mean joint speed below ``STILL``
+m/s; the 12 slowest), each styled with the next preset in turn. Bodies neutral, child, tall; every style preset at the
+default alpha. Each preset x body gets ``--clips`` walk/run clips (rotating through the list, so every clip is used)
+and one CMU clip. Every output is made twice: offline (``Stylizer.stylize``) and streamed in stream mode through the
+worker's own per-stream pipeline in-process (``runtime.pipeline.StreamPipeline``, hop 10, lookahead 10, 3-frame
+windows of positions).
 
 Measures (``motion.footlock.toe_skate`` and the rest below):
 * skate ratio: median horizontal toe speed near the toe's lowest height, output / input;
@@ -31,7 +31,7 @@ import argparse
 import json
 import tempfile
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +39,7 @@ import numpy as np
 from morphostyle.model.infer.stylizer import Stylizer
 from morphostyle.model.infer.windows import CONTACT_SOURCES, FinishConfig, performer_frame, reference_root
 from morphostyle.motion.features import extract_features
-from morphostyle.motion.footlock import toe_skate
+from morphostyle.motion.footlock import FootLockConfig, RootTrackConfig, toe_skate
 from morphostyle.motion.kinematics import forward_kinematics
 from morphostyle.motion.skeleton import PARENTS
 from morphostyle.paths import cache_dir
@@ -114,6 +114,18 @@ def measure(pos_in: np.ndarray, out: np.ndarray, rot: np.ndarray, offsets: np.nd
             "root_mean": float(d.mean()), "root_end": float(d[-1]), "bone_err": float(np.abs(bl - bones[1:]).max())}
 
 
+STILL = 0.04  # m/s: a take whose joints move slower than this on average is a still take
+
+
+def still_takes(cache, clips: list[dict]) -> list[dict]:
+    """The clips whose mean joint speed is below ``STILL``, slowest first."""
+    speed = []
+    for c in clips:
+        p = cache.load(c["clip_id"])["joints"]  # (T, 22, 3) at 20 fps
+        speed.append(float(np.linalg.norm(np.diff(p, axis=0), axis=-1).mean()) * 20.0)
+    return [clips[i] for i in np.argsort(speed) if speed[i] < STILL]
+
+
 def accel(p: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean()) * 400.0  # m/s^2 at 20 fps
 
@@ -148,6 +160,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="the Bandai clips' split (default test; choose between models on val)")
     ap.add_argument("--contacts", default=None, choices=CONTACT_SOURCES,
                     help="which contacts the foot locker reads (default: the finishing default, FinishConfig)")
+    ap.add_argument("--lock", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="foot-lock settings to try (motion.footlock.FootLockConfig fields, e.g. clearance=0.03)")
+    ap.add_argument("--track", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="root-tracking settings to try (motion.footlock.RootTrackConfig fields, e.g. max_speed=3)")
     args = ap.parse_args(argv)
     import torch
 
@@ -158,12 +174,28 @@ def main(argv: list[str] | None = None) -> int:
     test = cache.split(args.split)
     gait = [c for c in test if c["dataset"].startswith("bandai") and c["content"].split("-")[0] in ("walk", "run")]
     cmu = [c for c in cache.clips if c["dataset"] == "cmu"]
-    still = [c for c in test if c["dataset"].startswith("bandai") and c["content"].startswith(("raise-up", "wave"))]
+    still = still_takes(cache, [c for c in test if c["dataset"].startswith("bandai")])
     st = Stylizer.load(args.weights) if args.weights else Stylizer.load()
     fin = FinishConfig(root="source")
     if args.contacts:
         fin = replace(fin, contacts=args.contacts)
         st.config = replace(st.config, finish=replace(st.config.finish, contacts=args.contacts))
+    for opt, cls, key in ((args.lock, FootLockConfig, "lock"), (args.track, RootTrackConfig, "track")):
+        if not opt:
+            continue
+        known = {f.name: type(f.default) for f in fields(cls)}
+        over = {}
+        for kv in opt:
+            name, _, value = kv.partition("=")
+            if name not in known or not value:
+                ap.error(f"--{key} {kv!r}: use KEY=VALUE with KEY one of {', '.join(sorted(known))}")
+            try:
+                over[name] = value.lower() == "true" if known[name] is bool else known[name](value)
+            except ValueError:
+                ap.error(f"--{key} {kv!r}: {value!r} is not a {known[name].__name__}")
+        fin = replace(fin, **{key: replace(getattr(fin, key), **over)})
+        st.config = replace(st.config, finish=replace(st.config.finish,
+                                                      **{key: replace(getattr(st.config.finish, key), **over)}))
     presets = sorted(st.presets)[: 2 if args.quick else None]
     bodies = BODIES[:1] if args.quick else BODIES
     rows: list[dict] = []
@@ -188,12 +220,14 @@ def main(argv: list[str] | None = None) -> int:
                                      st.body(body).skeleton)})
         print(f"{body}: {len(rows)} outputs, {time.time() - t0:.0f} s", flush=True)
     stills = []
-    for clip in still[: 4 if args.quick else 12]:
+    for i, clip in enumerate(still[: 4 if args.quick else 12]):
         pos = cache.load(clip["clip_id"])["joints"].astype(np.float64)
+        style = presets[i % len(presets)]
         for mode in ("offline", "stream"):
-            out = (st.stylize(pos, presets[0], "neutral", None).joints if mode == "offline"
-                   else stream_clip(st, pos, presets[0], "neutral", st.default_alpha, finish=fin)["positions"])
-            stills.append({"mode": mode, "clip": clip["clip_id"], "accel_in": accel(pos), "accel_out": accel(out)})
+            out = (st.stylize(pos, style, "neutral", None).joints if mode == "offline"
+                   else stream_clip(st, pos, style, "neutral", st.default_alpha, finish=fin)["positions"])
+            stills.append({"mode": mode, "clip": clip["clip_id"], "style": style, "accel_in": accel(pos),
+                           "accel_out": accel(out)})
     rest = rest_pose_check(st, cache.load(gait[0]["clip_id"])["joints"].astype(np.float64))
     summary = {}
     for mode in ("offline", "stream"):

@@ -424,7 +424,7 @@ class Stylizer:
         frame = W.performer_frame(content[0], b.skeleton, self.config.finish.root_scale)
         reference = W.reference_root(content[:, 0], frame)  # (T, 3) the input's root path
         rows, done = W.finish_clip(spans, self._run_spans(feats, spans, code, b, a), b.skeleton, self.config.finish,
-                                   reference, feats[:, -4:])
+                                   reference, feats)
         return Stylized(done.positions, done.rotations, done.rest, rows.astype(np.float32), b, a)
 
     @property

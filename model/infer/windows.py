@@ -22,7 +22,10 @@ The steps, each its own function or class, in the order the motion goes through 
    new parameters are mixed row by row, and so are the bone lengths.
 3. Finish (``Finisher``), block by block, in order:
    a. root: one continuous root trajectory across blocks (``recover_block``); a clip's last
-      frame from its last row's velocities (``extra_frame``);
+      frame from its last row's velocities (``extra_frame``); then, given the input's rows
+      (``source``), the stillness filter (``still``, ``motion/smoothing.py``): each joint is low-passed
+      with a cutoff that rises with the speed of the performer's same joint, so a still performer's
+      avatar stands still and a moving one's is not delayed;
    b. exact bones: every bone keeps its recovered direction and gets the target body's length
       (``motion.retarget.replay_directions``; per-frame lengths during a body fade);
    c. rest: the target skeleton with its branch directions fitted to the first block
@@ -67,6 +70,7 @@ from morphostyle.motion.kinematics import fit_branch_rest, forward_kinematics, i
 from morphostyle.motion.retarget import replay_directions
 from morphostyle.motion.rotations import qbetween, qinv, qmul, qnormalize, qrot
 from morphostyle.motion.skeleton import NUM_JOINTS, PARENTS, Skeleton
+from morphostyle.motion.smoothing import OneEuroFilter, SmoothConfig
 
 # ------------------------------------------------------------------------------------ 1. plan
 
@@ -249,7 +253,10 @@ class FinishConfig:
     root_scale: str = "body"  # "body": the performer's path scaled to the avatar's legs (its own stride keeps its
     # feet planted); "none": the performer's path as it is (a small avatar then drags its feet to keep up)
     level_toes: bool = True  # the toes' End Sites point forward along the floor, not through it
+    still: bool = True  # each joint is smoothed hard while the performer's same joint is still (motion/smoothing.py;
+    # needs the input's rows, ``source``): a standing performer gives a standing avatar, a moving one is not delayed
     lock: FootLockConfig = field(default_factory=FootLockConfig)
+    smooth: SmoothConfig = field(default_factory=SmoothConfig)  # the stillness filter's settings (``still``)
     track: RootTrackConfig = field(default_factory=RootTrackConfig)
 
     def __post_init__(self) -> None:
@@ -357,36 +364,49 @@ class Finisher:
         self.floor: float | None = None  # y of the first block's lowest joint, then kept
         self.last: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None  # last frame, row, yaw, lengths
         self.last_contacts: np.ndarray | None = None  # (4,) the contacts of the last row
+        self.last_speed: np.ndarray | None = None  # (22,) the performer's joint speeds at the last row (m/s)
+        self.smoother = OneEuroFilter(replace(self.cfg.smooth, fps=FPS))
         self.locker: FootLocker | None = None  # made once the floor is known
         self.tracker = RootTracker(FPS, self.cfg.track)
 
     def block(self, rows: np.ndarray, lengths: np.ndarray, skeleton: Skeleton, final: bool,
-              reference: np.ndarray | None = None, contacts: np.ndarray | None = None) -> Finished:
+              reference: np.ndarray | None = None, source: np.ndarray | None = None) -> Finished:
         """The next rows (N, 263) with their bone lengths (N, 22) on the target ``skeleton`` -> N frames,
         N + 1 if ``final`` (the frame after the last row too).
 
         ``reference`` (frames, 3): the performer's root for these frames in the output's world
-        (``reference_root``), used when the config's ``root`` is "source"; ``contacts`` (N, 4): the input
-        rows' foot contacts, used when its ``contacts`` is "input" (else the rows' own are used)."""
-        return finish_blocks([self.prepare(rows, lengths, skeleton, final, reference, contacts)])[0]
+        (``reference_root``), used when the config's ``root`` is "source"; ``source`` (N, 263): the input's
+        rows for the same frames: their foot contacts, used when its ``contacts`` is "input" (else the rows' own
+        are used), and their joint speeds, which drive the stillness filter (``still``; none without them)."""
+        return finish_blocks([self.prepare(rows, lengths, skeleton, final, reference, source)])[0]
 
     def last_frame(self, skeleton: Skeleton, reference: np.ndarray | None = None) -> Finished:
         """Only the frame after the last row (every row went out already in earlier blocks)."""
         return finish_blocks([self.prepare_last(skeleton, reference)])[0]
 
     def prepare(self, rows: np.ndarray, lengths: np.ndarray, skeleton: Skeleton, final: bool,
-                reference: np.ndarray | None = None, contacts: np.ndarray | None = None) -> PendingBlock:
-        """``block`` up to the steps ``finish_blocks`` runs: the root (step a) and the block's frames."""
+                reference: np.ndarray | None = None, source: np.ndarray | None = None) -> PendingBlock:
+        """``block`` up to the steps ``finish_blocks`` runs: the root (step a), the block's frames and the
+        stillness filter."""
         pos, half, self.root_state = recover_block(rows, self.root_state)  # (N, 22, 3), (N,)
         self.last = (pos[-1].copy(), rows[-1].copy(), float(half[-1]), lengths[-1].copy())
-        c = np.asarray(rows[:, -4:] if contacts is None or self.cfg.contacts == "output" else contacts, np.float64)
+        src = None if source is None else np.asarray(source, np.float64)  # (N, 263)
+        c = rows[:, -4:] if src is None or self.cfg.contacts == "output" else src[:, -4:]  # (N, 4)
+        c = np.asarray(c, np.float64)
         self.last_contacts = c[-1].copy()
+        speed = None
+        if src is not None and self.cfg.still:
+            speed = np.linalg.norm(src[:, F.VEL].reshape(len(src), NUM_JOINTS, 3), axis=-1) * FPS  # (N, 22) m/s
+            self.last_speed = speed[-1].copy()
         if final:
             extra, h = extra_frame(pos[-1], rows[-1], half[-1])
             pos = np.concatenate([pos, extra[None]])
             half = np.concatenate([half, [h]])
             lengths = np.concatenate([lengths, lengths[-1:]])
             c = np.concatenate([c, c[-1:]])
+            speed = None if speed is None else np.concatenate([speed, speed[-1:]])
+        if speed is not None:
+            pos = self.smoother.process(pos, speed)  # (N [+1], 22, 3)
         return PendingBlock(self, pos, half, np.asarray(lengths, np.float64), skeleton, c, reference)
 
     def prepare_last(self, skeleton: Skeleton, reference: np.ndarray | None = None) -> PendingBlock:
@@ -394,7 +414,10 @@ class Finisher:
         assert self.last is not None, "last_frame needs an earlier block"
         pos, row, half, lengths = self.last
         extra, h = extra_frame(pos, row, half)
-        return PendingBlock(self, extra[None], np.array([h]), np.asarray(lengths, np.float64)[None], skeleton,
+        extra = extra[None]  # (1, 22, 3)
+        if self.cfg.still and self.last_speed is not None:
+            extra = self.smoother.process(extra, self.last_speed[None])
+        return PendingBlock(self, extra, np.array([h]), np.asarray(lengths, np.float64)[None], skeleton,
                             self.last_contacts[None], reference)
 
     def _track(self, pos: np.ndarray, b: PendingBlock) -> tuple[np.ndarray, Skeleton]:
@@ -410,7 +433,7 @@ class Finisher:
     def _lock(self, pos: np.ndarray, b: PendingBlock) -> np.ndarray:
         """This stream's foot locking of its rigid body (``pos``, FK(IK) already)."""
         if self.locker is None:
-            self.locker = FootLocker(b.skeleton.bone_lengths, replace(self.cfg.lock, floor=self.floor))
+            self.locker = FootLocker(b.skeleton.bone_lengths, replace(self.cfg.lock, floor=self.floor, fps=FPS))
         return self.locker.process(pos, b.contacts, b.lengths)  # (N, 22, 3), leg bones exact
 
 
@@ -583,11 +606,11 @@ def stitch(spans: Sequence[Span], outs: Sequence[np.ndarray]) -> np.ndarray:
 
 def finish_clip(spans: Sequence[Span], outs: Sequence[np.ndarray], skeleton: Skeleton,
                 config: FinishConfig | None = None, reference: np.ndarray | None = None,
-                contacts: np.ndarray | None = None) -> tuple[np.ndarray, Finished]:
+                source: np.ndarray | None = None) -> tuple[np.ndarray, Finished]:
     """Window outputs over a whole clip's spans (``WindowPlan.clip_spans``) on the target ``skeleton``
     -> the cross-faded rows (N, 263) and the finished clip (N + 1 frames), on the floor: what a
     chunk-mode stream of the clip sends, block by block, then ``place_on_floor``. ``reference``
-    (N + 1, 3) and ``contacts`` (N, 4) are the whole clip's (``Finisher.block``)."""
+    (N + 1, 3) and ``source`` (N, 263), the input's rows, are the whole clip's (``Finisher.block``)."""
     fade, fin = TailCrossFade(), Finisher(config)
     rows, blocks = [], []
     at = 0  # first frame of the next block
@@ -599,7 +622,7 @@ def finish_clip(spans: Sequence[Span], outs: Sequence[np.ndarray], skeleton: Ske
         r = fade.rows(span, np.asarray(out, np.float64))  # (n, 263)
         lengths = np.broadcast_to(skeleton.bone_lengths, (len(r), NUM_JOINTS))  # (n, 22)
         rows.append(r)
-        c = None if contacts is None else contacts[at : at + len(r)]
-        blocks.append(fin.block(r, lengths, skeleton, span.final, ref, c))
+        src = None if source is None else source[at : at + len(r)]
+        blocks.append(fin.block(r, lengths, skeleton, span.final, ref, src))
         at += len(r)
     return np.concatenate(rows), place_on_floor(concat(blocks))

@@ -144,3 +144,56 @@ def test_a_knee_bent_under_the_floor_turns_up_with_exact_bones_and_the_ankle_kep
     side_out = np.sign(np.sum(np.cross(u, out - hip) * [0, 1, 0], axis=-1))
     keep = was_below & (np.abs(out[:, 1] - top[:, 1]) > 1e-6)  # at the very top the side is undefined
     assert (side[keep] == side_out[keep]).all()
+
+
+def test_a_moving_free_foot_keeps_its_clearance_and_blocks_still_equal_one_call() -> None:
+    """With ``clearance`` a foot that is not held and moves at ``clearance_speed`` or faster keeps its lowest joint
+    that far above the floor (the walk's swing feet start and end 2 cm above it); held feet stay on the floor;
+    with ``free_drop`` off a free foot keeps its height when the body is lowered. Block by block equals one call."""
+    from dataclasses import replace
+
+    from morphostyle.motion.footlock import FootLockConfig
+
+    p, c = _sliding_walk()
+    bones = np.r_[0.0, _bones(p[:1])[0]]
+    cfg = replace(FootLockConfig(), clearance=0.04, clearance_speed=1.0, free_drop=False)
+    plain = FootLocker(bones).process(p, c)
+    out = FootLocker(bones, cfg).process(p, c)
+    fl = FootLocker(bones, cfg)
+    assert np.array_equal(np.concatenate([fl.process(p[a:a + n], c[a:a + n]) for a, n in ((0, 9), (9, 151))]), out)
+    settle = FootLockConfig().min_off + FootLockConfig().blend_out  # frames after a contact before a foot is free
+    checked = 0
+    for side in (0, 1):
+        low = out[:, [ANKLES[side], TOES[side]], 1].min(axis=1)  # (T,)
+        speed = np.linalg.norm(np.diff(out[:, TOES[side]][:, [0, 2]], axis=0), axis=-1) * 20.0  # (T - 1,)
+        free = np.array([not c[max(0, t - settle):t + 1, 2 * side].any() for t in range(len(p))])
+        fast = np.r_[False, speed >= 1.0] & free
+        assert fast.sum() > 5
+        checked += int(fast.sum())
+        assert low[fast].min() >= 0.04 - 1e-6
+        assert plain[fast][:, [ANKLES[side], TOES[side]], 1].min() < 0.04  # without it those frames were lower
+        held = c[:, 2 * side + 1] > 0.5
+        assert np.median(out[held, TOES[side], 1]) < 0.005  # held feet are still on the floor
+    assert checked > 10
+    legs = [j - 1 for j in (4, 5, 7, 8, 10, 11)]
+    assert np.abs(_bones(out)[:, legs] - bones[1:][legs]).max() < 1e-9
+
+
+def test_root_tracker_feed_forward_follows_a_performer_who_keeps_walking_faster() -> None:
+    """A performer 2 m/s faster than the avatar: the proportional correction alone falls behind for good (its
+    speed bound is below the gap), with ``feed_forward`` and a bound above the gap the avatar stays on the path."""
+    from morphostyle.motion.footlock import RootTrackConfig
+
+    t = np.arange(100) / 20.0
+    p = np.zeros((100, 22, 3))
+    p[:, :, 2] = (1.0 * t)[:, None]  # the avatar walks at 1 m/s
+    ref = np.zeros((100, 3))
+    ref[:, 2] = 3.0 * t  # the performer at 3 m/s
+    lag = RootTracker(20.0).process(p, ref)[:, 0] - ref
+    ff_cfg = RootTrackConfig(max_speed=3.0, feed_forward=True, ff_cutoff=1.0, gain=0.1)
+    ff = RootTracker(20.0, ff_cfg).process(p, ref)[:, 0] - ref
+    assert np.abs(lag[-1]).max() > 3.0  # 5 s at a 1 m/s shortfall
+    assert np.abs(ff[-20:]).max() < 0.02
+    rt = RootTracker(20.0, ff_cfg)
+    parts = np.concatenate([rt.process(p[:31], ref[:31]), rt.process(p[31:], ref[31:])])
+    assert np.array_equal(parts, RootTracker(20.0, ff_cfg).process(p, ref))

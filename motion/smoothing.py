@@ -1,0 +1,65 @@
+"""Speed-adaptive, frame-causal smoothing of joint positions: the One Euro filter.
+
+Implements Casiez, Roussel and Vogel, "1 Euro Filter: A Simple Speed-based Low-pass Filter for Noisy Input
+in Interactive Systems" (CHI 2012): an exponential low-pass whose cutoff frequency rises with the signal's
+speed, ``fc = min_cutoff + beta * |dx/dt|``, the speed itself low-passed at ``d_cutoff``. A still pose is
+smoothed hard (its jitter goes), a fast movement barely (it keeps its timing).
+
+Conventions: positions (T, J, 3) in metres at ``fps`` frames per second; the speed that sets each joint's
+cutoff is that joint's 3-D speed (m/s), so the three coordinates of a joint share one cutoff. Frame-causal:
+frame t depends only on frames <= t and the state the earlier frames left, so a clip filtered in one call
+equals the same clip filtered block by block.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SmoothConfig:
+    # defaults: the finishing's stillness filter (driven by the performer's joint speeds), chosen on the validation
+    # split (docs/feet.md): still takes' acceleration at most ~1.2x the input's, walks moved < 1 cm on average
+    min_cutoff: float = 0.5  # Hz: the cutoff of a still joint (lower: smoother, and slower to follow a start)
+    beta: float = 40.0  # Hz per (m/s): how fast the cutoff rises with the speed above ``dead_speed``
+    d_cutoff: float = 2.0  # Hz: the cutoff of the joints' own speed estimate
+    dead_speed: float = 0.1  # m/s: speeds up to this count as still (the cutoff rises only with the speed above it)
+    fps: float = 20.0  # frame rate of the positions
+
+
+def _alpha(cutoff: np.ndarray | float, fps: float) -> np.ndarray | float:
+    """Smoothing factor of an exponential low-pass with this cutoff (Hz) at this frame rate."""
+    tau = 1.0 / (2.0 * math.pi * np.asarray(cutoff))
+    return 1.0 / (1.0 + tau * fps)
+
+
+@dataclass
+class OneEuroFilter:
+    """One stream's filter: ``process(positions)`` block by block."""
+
+    cfg: SmoothConfig = field(default_factory=SmoothConfig)
+    x: np.ndarray | None = None  # (J, 3) the last filtered frame
+    dx: np.ndarray | None = None  # (J, 3) the last filtered velocity (m/s)
+
+    def process(self, positions: np.ndarray, speed: np.ndarray | None = None) -> np.ndarray:
+        """(T, J, 3) -> (T, J, 3) filtered. ``speed`` (T, J), m/s: the speeds that set each frame's cutoffs (e.g.
+        how fast the performer's same joints move) where they are faster than the joints' own filtered speeds."""
+        out = np.array(positions, dtype=np.float64, copy=True)  # (T, J, 3)
+        cfg = self.cfg
+        a_d = _alpha(cfg.d_cutoff, cfg.fps)
+        for t in range(len(out)):
+            raw = out[t]  # (J, 3)
+            if self.x is None:
+                self.x, self.dx = raw.copy(), np.zeros_like(raw)
+                continue
+            self.dx = self.dx + a_d * ((raw - self.x) * cfg.fps - self.dx)  # (J, 3)
+            v = np.linalg.norm(self.dx, axis=-1, keepdims=True)  # (J, 1) the joints' own (filtered) speeds
+            if speed is not None:
+                v = np.maximum(v, speed[t][:, None])
+            a = _alpha(cfg.min_cutoff + cfg.beta * np.maximum(v - cfg.dead_speed, 0.0), cfg.fps)  # (J, 1)
+            self.x = self.x + a * (raw - self.x)
+            out[t] = self.x
+        return out

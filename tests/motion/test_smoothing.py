@@ -1,0 +1,39 @@
+"""The stillness filter (motion/smoothing.py): frame-causal (block by block equals one call), it takes the jitter
+out of a pose held still, and it leaves a fast movement where it was."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from morphostyle.motion.smoothing import OneEuroFilter, SmoothConfig
+
+
+def _accel(p: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean()) * 400.0  # m/s^2 at 20 fps
+
+
+def test_blockwise_equals_one_call_with_and_without_driving_speeds() -> None:
+    rng = np.random.default_rng(0)
+    p = np.cumsum(rng.normal(0.0, 0.01, (90, 22, 3)), axis=0)  # (T, 22, 3)
+    speed = np.abs(rng.normal(0.0, 0.3, (90, 22)))  # (T, 22) m/s
+    for sp in (None, speed):
+        whole = OneEuroFilter().process(p, sp)
+        f = OneEuroFilter()
+        parts = [f.process(p[a:b], None if sp is None else sp[a:b]) for a, b in ((0, 1), (1, 17), (17, 90))]
+        assert np.array_equal(np.concatenate(parts), whole)
+        assert np.array_equal(whole[0], p[0])  # the first frame passes as it is
+
+
+def test_a_still_performer_gives_a_still_pose_and_a_moving_one_is_not_delayed() -> None:
+    rng = np.random.default_rng(1)
+    t = np.arange(120) / 20.0
+    still = np.ones((120, 22, 3)) + rng.normal(0.0, 0.002, (120, 22, 3))  # a held pose with 2 mm of jitter
+    out = OneEuroFilter().process(still, np.full((120, 22), 0.02))  # the performer barely moves
+    assert _accel(out) < 0.2 * _accel(still)
+    swing = np.zeros((120, 22, 3))
+    swing[..., 0] = 0.3 * np.sin(2 * np.pi * 1.5 * t)[:, None]  # 0.3 m at 1.5 Hz: up to 2.8 m/s
+    speed = np.abs(0.3 * 2 * np.pi * 1.5 * np.cos(2 * np.pi * 1.5 * t))[:, None].repeat(22, 1)  # the performer's
+    out = OneEuroFilter().process(swing, speed)
+    assert np.abs(out - swing).max() < 0.05 * 0.3 + 0.02  # no visible lag while it moves
+    slow = OneEuroFilter(SmoothConfig(beta=0.0)).process(swing, speed)  # the cutoff held at its still value
+    assert np.abs(slow - swing).max() > 0.15  # which would lag a lot: the speeds are what lift it
