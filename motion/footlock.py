@@ -51,10 +51,12 @@ class FootLockConfig:
     max_reach: float = 0.99  # fraction of the leg's length the IK may stretch it to
     max_rise: float = 0.01  # metres per frame the body may rise back after it was lowered to reach a locked foot
     max_drop: float = math.inf  # metres: the most the body is lowered to reach a locked foot (beyond it the foot
-    # trails the leg's reach)
-    free_drop: bool = True  # a foot that is not locked moves down with a lowered body (False: it keeps its height)
-    clearance: float = 0.0  # metres: a free foot moving at ``clearance_speed`` or faster keeps its lowest joint
-    # this far above the floor (slower: proportionally less), so a swinging foot does not skim along the floor
+    # trails the leg's reach; a bound measured worse on val: the feet then slid more, docs/feet.md)
+    free_drop: bool = False  # a foot that is not locked moves down with a lowered body (False: it keeps its height,
+    # the knee bends; True put swinging feet on the floor of a lowered runner, where they slid)
+    clearance: float = 0.04  # metres: a foot not held, moving at ``clearance_speed`` or faster, keeps its lowest
+    # joint this far above the floor (slower: proportionally less), so a foot that catches up with the body after a
+    # lock, or swings low, steps over the floor instead of sliding along it (0: off)
     clearance_speed: float = 1.0  # m/s: the horizontal toe speed at which the full clearance applies
     floor: float = 0.0  # height of the floor plane (metres)
     fps: float = 20.0  # frame rate of the positions (for the feet's speeds)
@@ -62,9 +64,10 @@ class FootLockConfig:
 
 @dataclass(frozen=True)
 class RootTrackConfig:
-    max_speed: float = 1.0  # metres per second: the largest horizontal correction speed
+    max_speed: float = 3.0  # metres per second: the largest horizontal correction speed (bounds the glide when the
+    # performer's root jumps, as on a capture's reset frame)
     gain: float = 0.25  # fraction of the remaining offset corrected per frame (below the speed bound)
-    feed_forward: bool = False  # also apply the wanted offset's rate of change (low-passed at ``ff_cutoff``), so
+    feed_forward: bool = True  # also apply the wanted offset's rate of change (low-passed at ``ff_cutoff``), so
     # a performer who keeps moving faster (or slower) than the model's avatar is followed without a lag that grows
     ff_cutoff: float = 0.0  # Hz: the low-pass of that rate (0: none; lower keeps more of the style's own sway)
 

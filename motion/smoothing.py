@@ -46,7 +46,7 @@ class OneEuroFilter:
 
     def process(self, positions: np.ndarray, speed: np.ndarray | None = None) -> np.ndarray:
         """(T, J, 3) -> (T, J, 3) filtered. ``speed`` (T, J), m/s: the speeds that set each frame's cutoffs (e.g.
-        how fast the performer's same joints move) where they are faster than the joints' own filtered speeds."""
+        how fast the performer's same joints move) instead of the joints' own filtered speeds."""
         out = np.array(positions, dtype=np.float64, copy=True)  # (T, J, 3)
         cfg = self.cfg
         a_d = _alpha(cfg.d_cutoff, cfg.fps)
@@ -56,9 +56,10 @@ class OneEuroFilter:
                 self.x, self.dx = raw.copy(), np.zeros_like(raw)
                 continue
             self.dx = self.dx + a_d * ((raw - self.x) * cfg.fps - self.dx)  # (J, 3)
-            v = np.linalg.norm(self.dx, axis=-1, keepdims=True)  # (J, 1) the joints' own (filtered) speeds
-            if speed is not None:
-                v = np.maximum(v, speed[t][:, None])
+            if speed is None:
+                v = np.linalg.norm(self.dx, axis=-1, keepdims=True)  # (J, 1) the joints' own (filtered) speeds
+            else:
+                v = speed[t][:, None]  # (J, 1) the given ones
             a = _alpha(cfg.min_cutoff + cfg.beta * np.maximum(v - cfg.dead_speed, 0.0), cfg.fps)  # (J, 1)
             self.x = self.x + a * (raw - self.x)
             out[t] = self.x

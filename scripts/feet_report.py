@@ -1,7 +1,7 @@
 """Feet, floor, root and rest-pose measures of the shipped model's output on real clips, offline and streamed.
 
     python scripts/feet_report.py [--cache DIR] [--clips 3] [--out docs/feet.json] [--quick] [--weights DIR]
-        [--split test|val|train] [--contacts input|output] [--lock KEY=VALUE ...] [--track KEY=VALUE ...]
+        [--split test|val|train] [--contacts input|output] [--lock K=V ...] [--track K=V ...] [--smooth K=V ...]
 
 Clips: the Bandai test split's (``--split``) walks and runs (every walk/run content), the CMU clips (another rig,
 other performers), and for stillness the Bandai takes of the split that move least (mean joint speed below ``STILL``
@@ -42,6 +42,7 @@ from morphostyle.motion.features import extract_features
 from morphostyle.motion.footlock import FootLockConfig, RootTrackConfig, toe_skate
 from morphostyle.motion.kinematics import forward_kinematics
 from morphostyle.motion.skeleton import PARENTS
+from morphostyle.motion.smoothing import SmoothConfig
 from morphostyle.paths import cache_dir
 
 BODIES = ("neutral", "child", "tall")
@@ -164,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="foot-lock settings to try (motion.footlock.FootLockConfig fields, e.g. clearance=0.03)")
     ap.add_argument("--track", nargs="*", default=[], metavar="KEY=VALUE",
                     help="root-tracking settings to try (motion.footlock.RootTrackConfig fields, e.g. max_speed=3)")
+    ap.add_argument("--smooth", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="stillness-filter settings to try (motion.smoothing.SmoothConfig fields, e.g. min_cutoff=0.3)")
     args = ap.parse_args(argv)
     import torch
 
@@ -180,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.contacts:
         fin = replace(fin, contacts=args.contacts)
         st.config = replace(st.config, finish=replace(st.config.finish, contacts=args.contacts))
-    for opt, cls, key in ((args.lock, FootLockConfig, "lock"), (args.track, RootTrackConfig, "track")):
+    for opt, cls, key in ((args.lock, FootLockConfig, "lock"), (args.track, RootTrackConfig, "track"),
+                          (args.smooth, SmoothConfig, "smooth")):
         if not opt:
             continue
         known = {f.name: type(f.default) for f in fields(cls)}

@@ -22,10 +22,7 @@ The steps, each its own function or class, in the order the motion goes through 
    new parameters are mixed row by row, and so are the bone lengths.
 3. Finish (``Finisher``), block by block, in order:
    a. root: one continuous root trajectory across blocks (``recover_block``); a clip's last
-      frame from its last row's velocities (``extra_frame``); then, given the input's rows
-      (``source``), the stillness filter (``still``, ``motion/smoothing.py``): each joint is low-passed
-      with a cutoff that rises with the speed of the performer's same joint, so a still performer's
-      avatar stands still and a moving one's is not delayed;
+      frame from its last row's velocities (``extra_frame``);
    b. exact bones: every bone keeps its recovered direction and gets the target body's length
       (``motion.retarget.replay_directions``; per-frame lengths during a body fade);
    c. rest: the target skeleton with its branch directions fitted to the first block
@@ -35,7 +32,10 @@ The steps, each its own function or class, in the order the motion goes through 
    e. floor: the lowest joint of the first block, before FK, is put at y = 0, then kept.
    Between b and c, when ``FinishConfig`` asks for them (``motion/footlock.py``, frame-causal, so
    block by block equals one call): root tracking (``root="source"``: the body follows the
-   performer's root path, ``reference``, at a bounded correction speed) and then contact-aware foot
+   performer's root path, ``reference``, at a bounded correction speed), the stillness filter (``still``,
+   given the input's rows ``source``; ``motion/smoothing.py``: each joint low-passed with a cutoff that
+   rises with the speed of the performer's same joint, so a still performer's avatar stands still and a
+   moving one's is not delayed) and then contact-aware foot
    locking on that floor (contacts from the decoded rows, or from the input's, ``contacts``), with
    two-bone IK of the legs that keeps the bone lengths; after d, the toes' rotations are levelled so
    the feet's End Sites point forward along the floor (``level_toes``).
@@ -351,6 +351,7 @@ class PendingBlock:
     skeleton: Skeleton
     contacts: np.ndarray
     reference: np.ndarray | None
+    speed: np.ndarray | None = None  # (N, 22) the performer's joint speeds (m/s) for the stillness filter
 
 
 class Finisher:
@@ -405,27 +406,26 @@ class Finisher:
             lengths = np.concatenate([lengths, lengths[-1:]])
             c = np.concatenate([c, c[-1:]])
             speed = None if speed is None else np.concatenate([speed, speed[-1:]])
-        if speed is not None:
-            pos = self.smoother.process(pos, speed)  # (N [+1], 22, 3)
-        return PendingBlock(self, pos, half, np.asarray(lengths, np.float64), skeleton, c, reference)
+        return PendingBlock(self, pos, half, np.asarray(lengths, np.float64), skeleton, c, reference, speed)
 
     def prepare_last(self, skeleton: Skeleton, reference: np.ndarray | None = None) -> PendingBlock:
         """``last_frame`` up to the steps ``finish_blocks`` runs."""
         assert self.last is not None, "last_frame needs an earlier block"
         pos, row, half, lengths = self.last
         extra, h = extra_frame(pos, row, half)
-        extra = extra[None]  # (1, 22, 3)
-        if self.cfg.still and self.last_speed is not None:
-            extra = self.smoother.process(extra, self.last_speed[None])
-        return PendingBlock(self, extra, np.array([h]), np.asarray(lengths, np.float64)[None], skeleton,
-                            self.last_contacts[None], reference)
+        speed = self.last_speed[None] if self.cfg.still and self.last_speed is not None else None  # (1, 22)
+        return PendingBlock(self, extra[None], np.array([h]), np.asarray(lengths, np.float64)[None], skeleton,
+                            self.last_contacts[None], reference, speed)
 
     def _track(self, pos: np.ndarray, b: PendingBlock) -> tuple[np.ndarray, Skeleton]:
-        """This stream's steps after exact bones: the floor, root tracking and the fitted rest."""
+        """This stream's steps after exact bones: the floor, root tracking, the stillness filter and the fitted
+        rest."""
         if self.floor is None:
             self.floor = float(pos[..., 1].min())
         if self.cfg.root == "source" and b.reference is not None:
             pos = self.tracker.process(pos, b.reference[: len(pos)])  # (N, 22, 3), horizontal only
+        if b.speed is not None:  # the stillness filter, on the avatar where it will stand
+            pos = self.smoother.process(pos, b.speed)  # (N, 22, 3)
         if self.rest_dirs is None:
             self.rest_dirs = fit_branch_rest(pos, b.skeleton)
         return pos, self.rest_dirs.with_bone_lengths(b.skeleton.bone_lengths)

@@ -99,11 +99,15 @@ def test_two_bone_ik_reaches_keeps_lengths_and_swing_plane() -> None:
 
 
 def test_root_tracker_follows_at_bounded_speed() -> None:
+    from morphostyle.motion.footlock import RootTrackConfig
+
     p, _ = _sliding_walk(200)
     ref = p[:, 0] + [0.5, 0.0, 0.0]  # the performer stands 0.5 m to the side
+    ref[60:] += [0.0, 0.0, 2.0]  # and jumps 2 m ahead at frame 60 (a capture's reset frame)
     out = RootTracker(20.0).process(p, ref)
     step = np.linalg.norm(np.diff(out[:, 0] - p[:, 0], axis=0), axis=-1)
-    assert step.max() <= 1.0 / 20.0 + 1e-12  # at most 1 m/s of correction
+    assert step.max() <= RootTrackConfig().max_speed / 20.0 + 1e-12  # at most max_speed of correction
+    assert step.max() > 0.9 * RootTrackConfig().max_speed / 20.0  # which the jump needs
     assert np.linalg.norm((out[-1, 0] - ref[-1])[[0, 2]]) < 1e-3
     assert np.allclose(out[:, :, 1], p[:, :, 1])  # horizontal only
 
@@ -157,7 +161,7 @@ def test_a_moving_free_foot_keeps_its_clearance_and_blocks_still_equal_one_call(
     p, c = _sliding_walk()
     bones = np.r_[0.0, _bones(p[:1])[0]]
     cfg = replace(FootLockConfig(), clearance=0.04, clearance_speed=1.0, free_drop=False)
-    plain = FootLocker(bones).process(p, c)
+    plain = FootLocker(bones, replace(FootLockConfig(), clearance=0.0, free_drop=True)).process(p, c)  # the old way
     out = FootLocker(bones, cfg).process(p, c)
     fl = FootLocker(bones, cfg)
     assert np.array_equal(np.concatenate([fl.process(p[a:a + n], c[a:a + n]) for a, n in ((0, 9), (9, 151))]), out)
@@ -180,8 +184,8 @@ def test_a_moving_free_foot_keeps_its_clearance_and_blocks_still_equal_one_call(
 
 
 def test_root_tracker_feed_forward_follows_a_performer_who_keeps_walking_faster() -> None:
-    """A performer 2 m/s faster than the avatar: the proportional correction alone falls behind for good (its
-    speed bound is below the gap), with ``feed_forward`` and a bound above the gap the avatar stays on the path."""
+    """A performer 2 m/s faster than the avatar: the proportional correction alone, bounded at 1 m/s, falls behind
+    for good; with ``feed_forward`` (the default) and a bound above the gap the avatar stays on the path."""
     from morphostyle.motion.footlock import RootTrackConfig
 
     t = np.arange(100) / 20.0
@@ -189,7 +193,7 @@ def test_root_tracker_feed_forward_follows_a_performer_who_keeps_walking_faster(
     p[:, :, 2] = (1.0 * t)[:, None]  # the avatar walks at 1 m/s
     ref = np.zeros((100, 3))
     ref[:, 2] = 3.0 * t  # the performer at 3 m/s
-    lag = RootTracker(20.0).process(p, ref)[:, 0] - ref
+    lag = RootTracker(20.0, RootTrackConfig(feed_forward=False, max_speed=1.0)).process(p, ref)[:, 0] - ref
     ff_cfg = RootTrackConfig(max_speed=3.0, feed_forward=True, ff_cutoff=1.0, gain=0.1)
     ff = RootTracker(20.0, ff_cfg).process(p, ref)[:, 0] - ref
     assert np.abs(lag[-1]).max() > 3.0  # 5 s at a 1 m/s shortfall
