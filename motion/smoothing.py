@@ -49,6 +49,15 @@ class OneEuroFilter:
         how fast the performer's same joints move) instead of the joints' own filtered speeds."""
         out = np.array(positions, dtype=np.float64, copy=True)  # (T, J, 3)
         cfg = self.cfg
+        if speed is not None:  # every frame's cutoffs are known at once: only the recursion runs frame by frame
+            a = _alpha(cfg.min_cutoff + cfg.beta * np.maximum(np.asarray(speed, np.float64) - cfg.dead_speed, 0.0),
+                       cfg.fps)[..., None]  # (T, J, 1)
+            x = self.x
+            for t in range(len(out)):
+                x = out[t].copy() if x is None else x + a[t] * (out[t] - x)
+                out[t] = x
+            self.x = x if x is None else x.copy()
+            return out
         a_d = _alpha(cfg.d_cutoff, cfg.fps)
         for t in range(len(out)):
             raw = out[t]  # (J, 3)
@@ -56,10 +65,7 @@ class OneEuroFilter:
                 self.x, self.dx = raw.copy(), np.zeros_like(raw)
                 continue
             self.dx = self.dx + a_d * ((raw - self.x) * cfg.fps - self.dx)  # (J, 3)
-            if speed is None:
-                v = np.linalg.norm(self.dx, axis=-1, keepdims=True)  # (J, 1) the joints' own (filtered) speeds
-            else:
-                v = speed[t][:, None]  # (J, 1) the given ones
+            v = np.linalg.norm(self.dx, axis=-1, keepdims=True)  # (J, 1) the joints' own (filtered) speeds
             a = _alpha(cfg.min_cutoff + cfg.beta * np.maximum(v - cfg.dead_speed, 0.0), cfg.fps)  # (J, 1)
             self.x = self.x + a * (raw - self.x)
             out[t] = self.x
