@@ -55,7 +55,8 @@ def stylize_command(args) -> int:
     from morphostyle.motion.output import write_motion
 
     torch.set_num_threads(max(1, args.threads))
-    finish = FinishConfig(root=args.root, foot_lock=not args.no_foot_lock, contacts=args.contacts)
+    finish = FinishConfig(root=args.root, foot_lock=not args.no_foot_lock, contacts=args.contacts,
+                          still=not args.no_still)
     st = Stylizer.load(args.weights or WEIGHTS_DIR, StylizerConfig(finish=finish))
     style: str | np.ndarray = args.style
     if _looks_like_file(args.style):
@@ -98,5 +99,7 @@ def register(sub) -> None:
                    help="foot contacts the foot locking reads: the input's (default; measured to slide less) or "
                         "the stylised motion's")
     p.add_argument("--no-foot-lock", action="store_true", help="no foot locking (feet may slide and float)")
+    p.add_argument("--no-still", action="store_true",
+                   help="no stillness filter (by default a joint the performer holds still is smoothed hard)")
     p.set_defaults(func=stylize_command)
 

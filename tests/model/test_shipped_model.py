@@ -70,6 +70,12 @@ def test_cli_writes_a_bvh_on_the_target_body(tmp_path, walk_source):
     assert main(["stylize", walk_source, "--style", "proud", "--body", "child", "--threads", "1", "-o", str(npz)]) == 0
     with np.load(npz, allow_pickle=False) as d:
         assert d["joints"].shape[1:] == (22, 3) and d["rotations"].shape[1:] == (22, 4)
+        smoothed = d["joints"]
+    raw = tmp_path / "walk_raw.npz"  # --no-still: the same clip without the stillness filter, a different output
+    assert main(["stylize", walk_source, "--style", "proud", "--body", "child", "--threads", "1", "--no-still",
+                 "-o", str(raw)]) == 0
+    with np.load(raw, allow_pickle=False) as d:
+        assert d["joints"].shape == smoothed.shape and not np.allclose(d["joints"], smoothed, atol=1e-6)
 
 
 @pytest.mark.parametrize("args, message", [
