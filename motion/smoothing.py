@@ -3,7 +3,10 @@
 Implements Casiez, Roussel and Vogel, "1 Euro Filter: A Simple Speed-based Low-pass Filter for Noisy Input
 in Interactive Systems" (CHI 2012): an exponential low-pass whose cutoff frequency rises with the signal's
 speed, ``fc = min_cutoff + beta * |dx/dt|``, the speed itself low-passed at ``d_cutoff``. A still pose is
-smoothed hard (its jitter goes), a fast movement barely (it keeps its timing).
+smoothed hard (its jitter goes), a fast movement barely (it keeps its timing). Ours: speeds up to
+``dead_speed`` count as still (``fc = min_cutoff + beta * max(|v| - dead_speed, 0)``), and the speeds may be
+given (the performer's joints', as the finishing does; used as they are, not low-passed) instead of estimated
+from the filtered signal. One filter keeps one mode: given speeds or its own, on every call.
 
 Conventions: positions (T, J, 3) in metres at ``fps`` frames per second; the speed that sets each joint's
 cutoff is that joint's 3-D speed (m/s), so the three coordinates of a joint share one cutoff. Frame-causal:
@@ -22,7 +25,7 @@ import numpy as np
 @dataclass(frozen=True)
 class SmoothConfig:
     # defaults: the finishing's stillness filter (driven by the performer's joint speeds), chosen on the validation
-    # split (docs/feet.md): still takes' acceleration at most ~1.2x the input's, walks moved < 1 cm on average
+    # split (docs/feet.md): 11 of 12 still takes' acceleration under 1.2x the input's, walks moved < 1 cm on average
     min_cutoff: float = 0.5  # Hz: the cutoff of a still joint (lower: smoother, and slower to follow a start)
     beta: float = 40.0  # Hz per (m/s): how fast the cutoff rises with the speed above ``dead_speed``
     d_cutoff: float = 2.0  # Hz: the cutoff of the joints' own speed estimate
@@ -57,6 +60,7 @@ class OneEuroFilter:
                 x = out[t].copy() if x is None else x + a[t] * (out[t] - x)
                 out[t] = x
             self.x = x if x is None else x.copy()
+            self.dx = None if x is None else np.zeros_like(x)  # (a filter keeps its mode: this is for a switch only)
             return out
         a_d = _alpha(cfg.d_cutoff, cfg.fps)
         for t in range(len(out)):

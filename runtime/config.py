@@ -39,6 +39,7 @@ class WorkerConfig:
     #                                     the forward pass, the features and a live stream's cost per hop scale with it
     root: str = "source"  # where a stream's output root goes: "source" follows the performer, "model" integrates
     foot_lock: bool = True  # contact-aware foot locking and the floor (model/infer/windows.FinishConfig)
+    still: bool = True  # the stillness filter: a joint the performer holds still is smoothed hard (FinishConfig.still)
     default_crossfade: int = 32  # output frames of a set_* crossfade when the client gives none
     max_messages_per_tick: int = 2000  # inbound messages drained before the model runs again (fairness)
     drain_budget_s: float = 0.005  # ... and at most this long (a flood of small messages cannot hold the loop)

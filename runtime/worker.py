@@ -487,7 +487,7 @@ class Worker:
         pipe = StreamPipeline(msg.stream, converter, msg.fps, Params(style, body_id, body, float(msg.alpha)),
                               mode=msg.mode, hop=msg.hop, lookahead=msg.lookahead, overlap=cfg.overlap,
                               past_context=cfg.past_context, max_queue_frames=cfg.max_queue_frames,
-                              finish=FinishConfig(root=cfg.root, foot_lock=cfg.foot_lock),
+                              finish=FinishConfig(root=cfg.root, foot_lock=cfg.foot_lock, still=cfg.still),
                               stream_window=cfg.stream_window)
         s = Stream(msg.stream, conn, pipe, StreamCounters(msg.stream, msg.mode, cfg.latency_samples),
                    Sequencer(self.clock), topic=new_topic() if self.gate is not None else None)

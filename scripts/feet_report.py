@@ -187,13 +187,15 @@ def main(argv: list[str] | None = None) -> int:
                           (args.smooth, SmoothConfig, "smooth")):
         if not opt:
             continue
-        known = {f.name: type(f.default) for f in fields(cls)}
+        known = {f.name: type(f.default) for f in fields(cls) if f.name not in ("fps", "floor")}  # the finishing's
         over = {}
         for kv in opt:
             name, _, value = kv.partition("=")
             if name not in known or not value:
                 ap.error(f"--{key} {kv!r}: use KEY=VALUE with KEY one of {', '.join(sorted(known))}")
             try:
+                if known[name] is bool and value.lower() not in ("true", "false"):
+                    raise ValueError(value)
                 over[name] = value.lower() == "true" if known[name] is bool else known[name](value)
             except ValueError:
                 ap.error(f"--{key} {kv!r}: {value!r} is not a {known[name].__name__}")

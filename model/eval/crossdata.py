@@ -70,7 +70,7 @@ def cross_dataset(runner: Runner, judges: Judges, cfg: EvalConfig, real_emb: np.
         beta = torch.as_tensor(body.beta[None].astype(np.float32), device=st.device)
         with torch.no_grad():
             x_hat = st.model.stylize(x, code.s, beta, cfg.alpha)[0]
-        fin = st.finish(st.denormalize(x_hat)[0, : len(w)], body, cfg.alpha)
+        fin = st.finish(st.denormalize(x_hat)[0, : len(w)], body, cfg.alpha, source=w)
         rows["morphostyle"].append(Output(fin.joints, judge_features(fin.joints)))
         copy = retarget(pos, body.skeleton).positions
         rows["style_copy"].append(Output(copy, judge_features(copy)))

@@ -230,7 +230,7 @@ def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alph
     requested-style rate and the content classifier's accuracy on the outputs (and on the same pairs at
     alpha 0, the plain reconstruction), and how often the reference's code lands nearest (cosine) the preset
     of its own style; and B's rate on the held-out clips themselves (``real_own_style_b``: what the judge can
-recognise of those performers' styles at all). ``alpha`` None: the branch's own default."""
+    recognise of those performers' styles at all). ``alpha`` None: the branch's own default."""
     from morphostyle.errors import DataError
     from morphostyle.model.checkpoint import read_checkpoint
 

@@ -161,7 +161,7 @@ class Runner:
             g = gate[..., 0].float().cpu().numpy()
             for k, ((_i, _), w, body) in enumerate(zip(chunk, wins, bodies, strict=True)):
                 feats = raw[k, : len(w)]
-                fin = st.finish(feats, body, float(alpha))
+                fin = st.finish(feats, body, float(alpha), source=w)  # the content's rows, as stylize passes
                 steps = -(-len(w) // down)
                 out.append(Output(fin.joints, judge_features(fin.joints), F.recover_all_frames(feats), g[k, :steps],
                                   float(ratio[k, :steps].mean())))

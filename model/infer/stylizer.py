@@ -400,15 +400,17 @@ class Stylizer:
         spans = self.plan.clip_spans(len(feats))
         return W.stitch(spans, self._run_spans(feats, spans, style, body, alpha)).astype(np.float32)
 
-    def finish(self, feats: np.ndarray, body: Body, alpha: float) -> Stylized:
+    def finish(self, feats: np.ndarray, body: Body, alpha: float, source: np.ndarray | None = None) -> Stylized:
         """Raw features (N, 263) on the target body, as one block -> joints with exact bone lengths, on the
-        floor, + rotations (N + 1 frames; the rest's branch directions fitted to the whole clip).
+        floor, + rotations (N + 1 frames; the rest's branch directions fitted to the whole clip). ``source``
+        (N, 263): the content's raw rows (the stillness filter and, if configured, the contacts read them).
 
         The joints returned are FK of the rotations on the fitted rest, so the two always agree (the
         branch joints are made rigid, as in every training clip)."""
         rows = np.asarray(feats, np.float64)  # (N, 263)
         lengths = np.broadcast_to(body.skeleton.bone_lengths, (len(rows), NUM_JOINTS))  # (N, 22)
-        done = W.place_on_floor(W.Finisher(self.config.finish).block(rows, lengths, body.skeleton, final=True))
+        done = W.place_on_floor(W.Finisher(self.config.finish).block(rows, lengths, body.skeleton, final=True,
+                                                                     source=source))
         return Stylized(done.positions, done.rotations, done.rest, feats, body, alpha)
 
     def stylize(self, content: np.ndarray, style: str | np.ndarray, body: str | np.ndarray | Body = "neutral",

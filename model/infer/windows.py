@@ -40,8 +40,9 @@ The steps, each its own function or class, in the order the motion goes through 
    two-bone IK of the legs that keeps the bone lengths; after d, the toes' rotations are levelled so
    the feet's End Sites point forward along the floor (``level_toes``).
    Many streams' blocks finish in one call (``finish_blocks``, what the worker does with a batch): each
-   stream's stateful steps (floor, root tracking, rest fit, foot locking) run per stream, the stateless
-   ones (exact bones, the rigid body, IK, toes, FK) on all their frames at once with a rest per frame,
+   stream's stateful steps (floor, root tracking, stillness filter, rest fit, foot locking) run per
+   stream, the stateless ones (exact bones, the rigid body, IK, toes, FK) on all their frames at once
+   with a rest per frame,
    so a block's frames do not depend on the other streams'; ``Finisher.block`` is a call of one.
 4. Offline only (``place_on_floor``): a whole clip is moved so that its lowest joint over all its
    frames is at y = 0, which a live stream cannot know in advance.
@@ -351,7 +352,7 @@ class PendingBlock:
     skeleton: Skeleton
     contacts: np.ndarray
     reference: np.ndarray | None
-    speed: np.ndarray | None = None  # (N, 22) the performer's joint speeds (m/s) for the stillness filter
+    speed: np.ndarray | None = None  # (N [+1 if final], 22) the performer's joint speeds (m/s), stillness filter
 
 
 class Finisher:
@@ -388,10 +389,12 @@ class Finisher:
     def prepare(self, rows: np.ndarray, lengths: np.ndarray, skeleton: Skeleton, final: bool,
                 reference: np.ndarray | None = None, source: np.ndarray | None = None) -> PendingBlock:
         """``block`` up to the steps ``finish_blocks`` runs: the root (step a), the block's frames and the
-        stillness filter."""
+        performer's joint speeds the stillness filter reads (it runs in ``finish_blocks``, after root tracking)."""
         pos, half, self.root_state = recover_block(rows, self.root_state)  # (N, 22, 3), (N,)
         self.last = (pos[-1].copy(), rows[-1].copy(), float(half[-1]), lengths[-1].copy())
         src = None if source is None else np.asarray(source, np.float64)  # (N, 263)
+        if src is not None and src.shape != rows.shape:
+            raise ValueError(f"source rows {src.shape} do not match the rows {rows.shape}: one input row per row")
         c = rows[:, -4:] if src is None or self.cfg.contacts == "output" else src[:, -4:]  # (N, 4)
         c = np.asarray(c, np.float64)
         self.last_contacts = c[-1].copy()
@@ -450,7 +453,7 @@ def _finite(pos: np.ndarray) -> np.ndarray:
 def finish_blocks(blocks: Sequence[PendingBlock], return_exceptions: bool = False) -> list:
     """Finish many streams' blocks (``Finisher.prepare``) at once -> one ``Finished`` per block, in order.
 
-    Each stream's own steps (floor, root tracking, rest fit, foot locking) run per stream, in block
+    Each stream's own steps (floor, root tracking, stillness filter, rest fit, foot locking) run per stream, in block
     order; the stateless ones (exact bones, the rigid body before locking, IK, toe levelling, FK) run on
     every block's frames in one call, each frame on its own rest (``offsets`` per frame), so a block's
     result does not depend on the others. Blocks of one stream finish in order: the k-th block of every
@@ -505,7 +508,7 @@ def _finish_wave(bs: list[PendingBlock]) -> list:
     sizes = [len(b.pos) for b in bs]
     pos = _split(exact_bones(_cat([b.pos for b in bs]), _cat([b.lengths for b in bs])), sizes)  # b: (N_i, 22, 3)
     rests: list[Skeleton | None] = [None] * len(bs)
-    for i, b in enumerate(bs):  # each stream's floor, root tracking, fitted rest
+    for i, b in enumerate(bs):  # each stream's floor, root tracking, stillness filter, fitted rest
         try:
             pos[i], rests[i] = b.finisher._track(_finite(pos[i]), b)
             _finite(pos[i])

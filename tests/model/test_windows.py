@@ -112,3 +112,40 @@ def test_many_streams_finished_together_equal_each_alone_and_a_broken_one_fails_
     with pytest.raises(W.FinishError):
         W.finish_blocks([W.Finisher().prepare(bad[20:40], np.broadcast_to(sk.bone_lengths, (20, 22)).copy(), sk,
                                               False)])
+
+
+def test_the_stillness_filter_reads_the_source_rows_block_by_block_as_in_one_call():
+    """With the input's rows (``source``) a clip finished in smaller blocks, its last frame from ``last_frame``, equals
+    the clip finished in two; the filter holds a still performer's avatar still (a decoder's jitter on a
+    standing pose goes) and leaves a walking one as it was; rows and source must match."""
+    from tests_helpers import synthetic_walk
+
+    sk = canonical_skeleton()
+    rng = np.random.default_rng(3)
+    walk = synthetic_walk(160)
+    stand = np.repeat(walk[:1], 160, axis=0)  # (160, 22, 3) the performer stands
+    for motion in (walk, stand):
+        src = F.extract_features(motion)  # (159, 263) the performer's rows
+        rows = F.extract_features(motion + rng.normal(0.0, 0.003, motion.shape))  # a decoder's: 3 mm of jitter
+        cfg = W.FinishConfig(root="source")
+        ref = motion[:, 0]
+        lengths = np.broadcast_to(sk.bone_lengths, (len(rows), 22))
+        def run(config, cuts, last, rows=rows, lengths=lengths, ref=ref, src=src):  # the floor and the rest come
+            fin = W.Finisher(config)  # from the first block: every run's is (0, 50)
+            out = [fin.block(rows[a:b], lengths[a:b], sk, b == len(rows) and not last, ref[a:], src[a:b])
+                   for a, b in cuts]
+            if last:
+                out.append(fin.last_frame(sk, ref[len(rows):]))
+            return np.concatenate([o.positions for o in out])
+
+        whole = run(cfg, ((0, 50), (50, 159)), False)  # (160, 22, 3)
+        got = run(cfg, ((0, 50), (50, 51), (51, 120), (120, 159)), True)
+        assert got.shape == whole.shape and np.allclose(got, whole, atol=1e-9, rtol=0)
+        raw = run(W.FinishConfig(root="source", still=False), ((0, 50), (50, 159)), False)
+        acc = [float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean()) for p in (whole, raw)]
+        if motion is stand:
+            assert acc[0] < 0.5 * acc[1]  # the jitter of a held pose goes
+        else:
+            assert np.abs(whole - raw).mean() < 0.01  # a walk keeps its motion
+    with pytest.raises(ValueError, match="do not match"):
+        W.Finisher(cfg).block(rows, lengths, sk, True, ref, src[:-1])
