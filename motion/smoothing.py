@@ -30,6 +30,8 @@ class SmoothConfig:
     beta: float = 40.0  # Hz per (m/s): how fast the cutoff rises with the speed above ``dead_speed``
     d_cutoff: float = 2.0  # Hz: the cutoff of the joints' own speed estimate
     dead_speed: float = 0.1  # m/s: speeds up to this count as still (the cutoff rises only with the speed above it)
+    hold_s: float = 0.5  # s: half-life of a peak hold on given speeds (a joint that just moved still counts as
+    # moving, so an output whose timing differs from the performer's is not smoothed where it still moves; 0: off)
     fps: float = 20.0  # frame rate of the positions
 
 
@@ -46,15 +48,23 @@ class OneEuroFilter:
     cfg: SmoothConfig = field(default_factory=SmoothConfig)
     x: np.ndarray | None = None  # (J, 3) the last filtered frame
     dx: np.ndarray | None = None  # (J, 3) the last filtered velocity (m/s)
+    held: np.ndarray | None = None  # (J,) the held given speeds (``hold_s``)
 
     def process(self, positions: np.ndarray, speed: np.ndarray | None = None) -> np.ndarray:
         """(T, J, 3) -> (T, J, 3) filtered. ``speed`` (T, J), m/s: the speeds that set each frame's cutoffs (e.g.
         how fast the performer's same joints move) instead of the joints' own filtered speeds."""
         out = np.array(positions, dtype=np.float64, copy=True)  # (T, J, 3)
         cfg = self.cfg
-        if speed is not None:  # every frame's cutoffs are known at once: only the recursion runs frame by frame
-            a = _alpha(cfg.min_cutoff + cfg.beta * np.maximum(np.asarray(speed, np.float64) - cfg.dead_speed, 0.0),
-                       cfg.fps)[..., None]  # (T, J, 1)
+        if speed is not None:  # every frame's cutoffs are known at once: only the recursions run frame by frame
+            v = np.array(speed, dtype=np.float64, copy=True)  # (T, J)
+            if cfg.hold_s > 0:  # peak hold: a joint that moved a moment ago still counts as moving
+                decay = 0.5 ** (1.0 / (cfg.hold_s * cfg.fps))
+                h = self.held
+                for t in range(len(v)):
+                    h = v[t] if h is None else np.maximum(v[t], h * decay)
+                    v[t] = h
+                self.held = None if h is None else h.copy()
+            a = _alpha(cfg.min_cutoff + cfg.beta * np.maximum(v - cfg.dead_speed, 0.0), cfg.fps)[..., None]  # (T, J, 1)
             x = self.x
             for t in range(len(out)):
                 x = out[t].copy() if x is None else x + a[t] * (out[t] - x)

@@ -37,3 +37,20 @@ def test_a_still_performer_gives_a_still_pose_and_a_moving_one_is_not_delayed() 
     assert np.abs(out - swing).max() < 0.05 * 0.3 + 0.02  # no visible lag while it moves
     slow = OneEuroFilter(SmoothConfig(beta=0.0)).process(swing, speed)  # the cutoff held at its still value
     assert np.abs(slow - swing).max() > 0.15  # which would lag a lot: the speeds are what lift it
+
+
+def test_a_joint_that_just_moved_still_counts_as_moving_for_hold_s():
+    """The performer's joint stops at frame 20; the output's joint (its timing differs: a style) moves 20 cm at
+    frame 24. With the peak hold it follows within a few frames; without it, it lags as a still joint does."""
+    speed = np.zeros((60, 1))
+    speed[:20] = 1.0  # m/s, then still
+    p = np.zeros((60, 1, 3))
+    p[24:, 0, 0] = 0.2  # (T, 1, 3) a step
+    held = OneEuroFilter(SmoothConfig(hold_s=0.5)).process(p, speed)
+    plain = OneEuroFilter(SmoothConfig(hold_s=0.0)).process(p, speed)
+    assert held[27, 0, 0] > 0.19  # caught up within 3 frames
+    assert plain[27, 0, 0] < 0.12  # a still joint's 0.5 Hz cutoff: far behind
+    assert np.abs(held[-1] - p[-1]).max() < 1e-3  # and both settle where the joint went
+    f = OneEuroFilter(SmoothConfig(hold_s=0.5))  # the hold carries from block to block
+    parts = np.concatenate([f.process(p[:22], speed[:22]), f.process(p[22:], speed[22:])])
+    assert np.array_equal(parts, held)
