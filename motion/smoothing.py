@@ -32,6 +32,7 @@ class SmoothConfig:
     dead_speed: float = 0.1  # m/s: speeds up to this count as still (the cutoff rises only with the speed above it)
     hold_s: float = 0.5  # s: half-life of a peak hold on given speeds (a joint that just moved still counts as
     # moving, so an output whose timing differs from the performer's is not smoothed where it still moves; 0: off)
+    hold_joints: tuple[int, ...] | None = None  # the joints whose speeds are held (None: every joint)
     fps: float = 20.0  # frame rate of the positions
 
 
@@ -59,11 +60,16 @@ class OneEuroFilter:
             v = np.array(speed, dtype=np.float64, copy=True)  # (T, J)
             if cfg.hold_s > 0:  # peak hold: a joint that moved a moment ago still counts as moving
                 decay = 0.5 ** (1.0 / (cfg.hold_s * cfg.fps))
-                h = self.held
+                keep = np.zeros(v.shape[1], bool)  # (J,) joints whose speeds are not held
+                if cfg.hold_joints is not None:
+                    keep[:] = True
+                    keep[list(cfg.hold_joints)] = False
+                raw, h = v.copy(), self.held
                 for t in range(len(v)):
                     h = v[t] if h is None else np.maximum(v[t], h * decay)
                     v[t] = h
                 self.held = None if h is None else h.copy()
+                v[:, keep] = raw[:, keep]
             a = _alpha(cfg.min_cutoff + cfg.beta * np.maximum(v - cfg.dead_speed, 0.0), cfg.fps)[..., None]  # (T, J, 1)
             x = self.x
             for t in range(len(out)):

@@ -66,7 +66,7 @@ import numpy as np
 from morphostyle.canonical import FPS
 from morphostyle.errors import ConfigError
 from morphostyle.motion import features as F
-from morphostyle.motion.footlock import TOES, FootLockConfig, FootLocker, RootTrackConfig, RootTracker
+from morphostyle.motion.footlock import LEG_JOINTS, TOES, FootLockConfig, FootLocker, RootTrackConfig, RootTracker
 from morphostyle.motion.kinematics import fit_branch_rest, forward_kinematics, inverse_kinematics, rigid_positions
 from morphostyle.motion.retarget import replay_directions
 from morphostyle.motion.rotations import qbetween, qinv, qmul, qnormalize, qrot
@@ -240,6 +240,7 @@ def pose(rotations: np.ndarray, root: np.ndarray, rest_dirs: Skeleton | np.ndarr
 
 
 ROOT_MODES = ("model", "source")  # where the output root goes (FinishConfig.root)
+ABOVE_LEGS = tuple(j for j in range(NUM_JOINTS) if j not in LEG_JOINTS)  # the pelvis, spine, arms and head
 CONTACT_SOURCES = ("output", "input")  # which contacts the foot locker reads (FinishConfig.contacts)
 
 
@@ -257,7 +258,8 @@ class FinishConfig:
     still: bool = True  # each joint is smoothed hard while the performer's same joint is still (motion/smoothing.py;
     # needs the input's rows, ``source``): a standing performer gives a standing avatar, a moving one is not delayed
     lock: FootLockConfig = field(default_factory=FootLockConfig)
-    smooth: SmoothConfig = field(default_factory=SmoothConfig)  # the stillness filter's settings (``still``)
+    smooth: SmoothConfig = field(default_factory=lambda: SmoothConfig(hold_joints=ABOVE_LEGS))  # the stillness
+    # filter's settings (``still``); the peak hold on the joints above the legs (the legs' own stillness is the feet's)
     track: RootTrackConfig = field(default_factory=RootTrackConfig)
 
     def __post_init__(self) -> None:
