@@ -54,3 +54,12 @@ def test_a_joint_that_just_moved_still_counts_as_moving_for_hold_s():
     f = OneEuroFilter(SmoothConfig(hold_s=0.5))  # the hold carries from block to block
     parts = np.concatenate([f.process(p[:22], speed[:22]), f.process(p[22:], speed[22:])])
     assert np.array_equal(parts, held)
+
+
+def test_hold_joints_holds_only_the_named_joints():
+    speed = np.zeros((60, 2))
+    speed[:20] = 1.0  # both joints' performer stops at frame 20
+    p = np.zeros((60, 2, 3))
+    p[24:, :, 0] = 0.2  # both output joints step at frame 24
+    out = OneEuroFilter(SmoothConfig(hold_s=0.5, hold_joints=(0,))).process(p, speed)
+    assert out[27, 0, 0] > 0.19 and out[27, 1, 0] < 0.12  # joint 0 held as moving, joint 1 smoothed as still
