@@ -15,6 +15,8 @@ that the paper does not state are marked "(ours)" in the comments.
 from __future__ import annotations
 
 import dataclasses
+import json
+import types
 import typing
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
@@ -271,6 +273,11 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 def _coerce(tp: Any, value: Any, path: str) -> Any:
     origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(tp):  # ``X | None``
+        if value is None:
+            return None
+        rest = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _coerce(rest[0], value, path) if len(rest) == 1 else value
     if origin is tuple:
         if not isinstance(value, list | tuple):
             raise ConfigError(f"config key {path!r} must be a list, got {type(value).__name__}")
@@ -308,6 +315,32 @@ def from_dict(cls: type, data: dict[str, Any], path: str = "") -> Any:
         else:
             kwargs[name] = _coerce(tp, value, sub)
     return cls(**kwargs)
+
+
+def override(cfg: Any, assignments: list[str], flag: str = "--set") -> Any:
+    """``cfg`` (any config dataclass) with ``section.key=value`` overrides applied (values parsed as JSON, else
+    taken as strings). Unknown sections or keys and ill-typed values raise ``ConfigError`` (``from_dict``)."""
+    if not assignments:
+        return cfg
+    data = to_dict(cfg)
+    for item in assignments:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"{flag} {item!r} is not KEY=VALUE", "e.g. --set loss.w_style=0.5")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = data
+        *path, last = key.split(".")
+        for part in path:
+            if not isinstance(node.get(part), dict):
+                raise ConfigError(f"{flag} {key}: no config section {part!r}", f"see {type(cfg).__name__}")
+            node = node[part]
+        if last not in node:
+            raise ConfigError(f"{flag} {key}: unknown key {last!r}", f"known: {', '.join(sorted(node))}")
+        node[last] = value
+    return from_dict(type(cfg), data)
 
 
 def diff(a: Any, b: Any, path: str = "") -> list[str]:

@@ -50,8 +50,6 @@ class FootLockConfig:
     max_drift: float = 0.30  # metres: a lock whose free position moved further away is released
     max_reach: float = 0.99  # fraction of the leg's length the IK may stretch it to
     max_rise: float = 0.01  # metres per frame the body may rise back after it was lowered to reach a locked foot
-    max_drop: float = math.inf  # metres: the most the body is lowered to reach a locked foot (beyond it the foot
-    # trails the leg's reach; a bound measured worse on val: the feet then slid more, docs/feet.md)
     free_drop: bool = False  # a foot that is not locked moves down with a lowered body (False: it keeps its height,
     # the knee bends; True put swinging feet on the floor of a lowered runner, where they slid)
     clearance: float = 0.04  # metres: a foot not held, moving at ``clearance_speed`` or faster, keeps its lowest
@@ -265,7 +263,7 @@ class FootLocker:
                     if h2 < reach * reach:
                         need = max(need, -vy - math.sqrt(reach * reach - h2))
             # lower the body (never raise it faster than max_rise) until both legs reach their locked ankles
-            self.drop = min(max(need, self.drop - cfg.max_rise, 0.0), cfg.max_drop)
+            self.drop = max(need, self.drop - cfg.max_rise, 0.0)
             drops[t] = self.drop
         return goals, locked, drops
 
@@ -330,15 +328,14 @@ class RootTracker:
         step_max = self.cfg.max_speed / self.fps
         for t in range(len(out)):
             want = np.array([reference_root[t, 0] - positions[t, 0, 0], 0.0, reference_root[t, 2] - positions[t, 0, 2]])
-            ahead = self.offset
+            rate = 0.0  # feed-forward: how the gap changes this frame (the offset follows it at once)
             if self.cfg.feed_forward and self.last_want is not None:
-                rate = want - self.last_want  # (3,) the gap's change this frame
+                rate = want - self.last_want  # (3,)
                 if self.cfg.ff_cutoff > 0:
                     k = 1.0 / (1.0 + self.fps / (2.0 * math.pi * self.cfg.ff_cutoff))
                     rate = self.rate + k * (rate - self.rate)
                 self.rate = rate
-                ahead = self.offset + rate  # where the offset goes if the gap keeps changing so
-            delta = ahead - self.offset + (want - ahead) * self.cfg.gain
+            delta = rate + (want - self.offset - rate) * self.cfg.gain  # and a share of what then remains
             n = float(np.linalg.norm(delta))
             if n > step_max:
                 delta *= step_max / n

@@ -49,7 +49,7 @@ class OneEuroFilter:
     cfg: SmoothConfig = field(default_factory=SmoothConfig)
     x: np.ndarray | None = None  # (J, 3) the last filtered frame
     dx: np.ndarray | None = None  # (J, 3) the last filtered velocity (m/s)
-    held: np.ndarray | None = None  # (J,) the held given speeds (``hold_s``)
+    held: np.ndarray | None = None  # (J_held,) the held given speeds of ``hold_joints`` (``hold_s``)
 
     def process(self, positions: np.ndarray, speed: np.ndarray | None = None) -> np.ndarray:
         """(T, J, 3) -> (T, J, 3) filtered. ``speed`` (T, J), m/s: the speeds that set each frame's cutoffs (e.g.
@@ -60,16 +60,13 @@ class OneEuroFilter:
             v = np.array(speed, dtype=np.float64, copy=True)  # (T, J)
             if cfg.hold_s > 0:  # peak hold: a joint that moved a moment ago still counts as moving
                 decay = 0.5 ** (1.0 / (cfg.hold_s * cfg.fps))
-                keep = np.zeros(v.shape[1], bool)  # (J,) joints whose speeds are not held
-                if cfg.hold_joints is not None:
-                    keep[:] = True
-                    keep[list(cfg.hold_joints)] = False
-                raw, h = v.copy(), self.held
-                for t in range(len(v)):
-                    h = v[t] if h is None else np.maximum(v[t], h * decay)
-                    v[t] = h
+                cols = slice(None) if cfg.hold_joints is None else list(cfg.hold_joints)
+                held, h = v[:, cols], self.held  # (T, J_held) a copy (fancy index) or a view (all joints)
+                for t in range(len(held)):
+                    h = held[t] if h is None else np.maximum(held[t], h * decay)
+                    held[t] = h
+                v[:, cols] = held
                 self.held = None if h is None else h.copy()
-                v[:, keep] = raw[:, keep]
             a = _alpha(cfg.min_cutoff + cfg.beta * np.maximum(v - cfg.dead_speed, 0.0), cfg.fps)[..., None]  # (T, J, 1)
             x = self.x
             for t in range(len(out)):

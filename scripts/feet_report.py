@@ -31,18 +31,19 @@ import argparse
 import json
 import tempfile
 import time
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from morphostyle.errors import ConfigError
+from morphostyle.model.config import override
 from morphostyle.model.infer.stylizer import Stylizer
 from morphostyle.model.infer.windows import CONTACT_SOURCES, FinishConfig, performer_frame, reference_root
 from morphostyle.motion.features import extract_features
-from morphostyle.motion.footlock import FootLockConfig, RootTrackConfig, toe_skate
+from morphostyle.motion.footlock import toe_skate
 from morphostyle.motion.kinematics import forward_kinematics
 from morphostyle.motion.skeleton import PARENTS
-from morphostyle.motion.smoothing import SmoothConfig
 from morphostyle.paths import cache_dir
 
 BODIES = ("neutral", "child", "tall")
@@ -183,25 +184,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.contacts:
         fin = replace(fin, contacts=args.contacts)
         st.config = replace(st.config, finish=replace(st.config.finish, contacts=args.contacts))
-    for opt, cls, key in ((args.lock, FootLockConfig, "lock"), (args.track, RootTrackConfig, "track"),
-                          (args.smooth, SmoothConfig, "smooth")):
-        if not opt:
-            continue
-        known = {f.name: type(f.default) for f in fields(cls) if f.name not in ("fps", "floor")}  # the finishing's
-        over = {}
-        for kv in opt:
-            name, _, value = kv.partition("=")
-            if name not in known or not value:
-                ap.error(f"--{key} {kv!r}: use KEY=VALUE with KEY one of {', '.join(sorted(known))}")
-            try:
-                if known[name] is bool and value.lower() not in ("true", "false"):
-                    raise ValueError(value)
-                over[name] = value.lower() == "true" if known[name] is bool else known[name](value)
-            except ValueError:
-                ap.error(f"--{key} {kv!r}: {value!r} is not a {known[name].__name__}")
-        fin = replace(fin, **{key: replace(getattr(fin, key), **over)})
-        st.config = replace(st.config, finish=replace(st.config.finish,
-                                                      **{key: replace(getattr(st.config.finish, key), **over)}))
+    sets = [f"{key}.{kv}" for opt, key in ((args.lock, "lock"), (args.track, "track"), (args.smooth, "smooth"))
+            for kv in opt]
+    for item in sets:
+        if item.partition("=")[0].split(".")[-1] in ("fps", "floor"):
+            ap.error(f"{item!r}: the finishing sets fps and floor itself")
+    try:  # config.override: unknown keys and ill-typed values are errors (values as JSON: true, 0.04, ...)
+        fin = override(fin, sets, "--lock/--track/--smooth")
+        st.config = replace(st.config, finish=override(st.config.finish, sets, "--lock/--track/--smooth"))
+    except ConfigError as err:
+        ap.error(str(err))
     presets = sorted(st.presets)[: 2 if args.quick else None]
     bodies = BODIES[:1] if args.quick else BODIES
     rows: list[dict] = []

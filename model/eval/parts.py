@@ -284,11 +284,10 @@ def report_lodo(weights: Path, cache: ClipCache, dataset: str = "bandai-1", alph
     # they were performed. Outputs that carry a held-out reference's style as its performer showed it are
     # recognised about as often; a rate above it needs outputs more typical of a style than the real clips.
     real_hits = 0
-    for k in range(0, len(held), batch):
-        wins = [cache.load(c["clip_id"])["features"][:EVAL_WINDOW] for c in held[k : k + batch]]
-        for c, w in zip(held[k : k + batch], wins, strict=True):
-            n = max(4, len(w) - len(w) % 4)
-            real_hits += STYLES[int(clf_b(st.normalize(w[:n])[None]).argmax(1))] == c["style"]
+    for c in held:
+        w = cache.load(c["clip_id"])["features"][:EVAL_WINDOW]
+        n = max(4, len(w) - len(w) % 4)
+        real_hits += STYLES[int(clf_b(st.normalize(w[:n])[None]).argmax(1))] == c["style"]
     names = [n for n in shared if n in st.presets]
     near = [nearest_preset(st, names, codes[c["clip_id"]]) == c["style"] for c in held]
     return {"dataset": dataset, "alpha": a, "styles": shared, "clips": len(held), "pairs": len(items),

@@ -394,15 +394,15 @@ class Finisher:
         performer's joint speeds the stillness filter reads (it runs in ``finish_blocks``, after root tracking)."""
         pos, half, self.root_state = recover_block(rows, self.root_state)  # (N, 22, 3), (N,)
         self.last = (pos[-1].copy(), rows[-1].copy(), float(half[-1]), lengths[-1].copy())
-        src = None if source is None else np.asarray(source, np.float64)  # (N, 263)
+        src = None if source is None else np.asarray(source)  # (N, 263): only the channels read below are converted
         if src is not None and src.shape != rows.shape:
             raise ValueError(f"source rows {src.shape} do not match the rows {rows.shape}: one input row per row")
-        c = rows[:, -4:] if src is None or self.cfg.contacts == "output" else src[:, -4:]  # (N, 4)
-        c = np.asarray(c, np.float64)
+        c = np.asarray(rows[:, -4:] if src is None or self.cfg.contacts == "output" else src[:, -4:], np.float64)
         self.last_contacts = c[-1].copy()
         speed = None
         if src is not None and self.cfg.still:
-            speed = np.linalg.norm(src[:, F.VEL].reshape(len(src), NUM_JOINTS, 3), axis=-1) * FPS  # (N, 22) m/s
+            vel = np.asarray(src[:, F.VEL], np.float64).reshape(len(src), NUM_JOINTS, 3)  # (N, 22, 3) m/frame
+            speed = np.linalg.norm(vel, axis=-1) * FPS  # (N, 22) m/s
             self.last_speed = speed[-1].copy()
         if final:
             extra, h = extra_frame(pos[-1], rows[-1], half[-1])

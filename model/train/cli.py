@@ -11,10 +11,8 @@ imports (torch, the stages) stay inside the handler so that ``morphostyle --help
 
 from __future__ import annotations
 
-import json
 from typing import TYPE_CHECKING
 
-from morphostyle.errors import ConfigError
 from morphostyle.paths import cache_dir
 
 if TYPE_CHECKING:
@@ -59,33 +57,11 @@ def _run(args) -> int:
 
 
 def override_config(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:
-    """Apply ``section.key=value`` overrides (values parsed as JSON, else taken as strings).
+    """Apply ``section.key=value`` overrides (``config.override``: values parsed as JSON, else taken as strings;
+    unknown sections or keys and ill-typed values raise ``ConfigError``)."""
+    from morphostyle.model.config import override
 
-    Unknown sections or keys and ill-typed values raise ``ConfigError`` (``config.from_dict``).
-    """
-    from morphostyle.model.config import ModelConfig
-
-    if not assignments:
-        return cfg
-    data = cfg.to_dict()
-    for item in assignments:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--set {item!r} is not KEY=VALUE", "e.g. --set loss.w_style=0.5")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        node = data
-        *path, last = key.split(".")
-        for part in path:
-            if not isinstance(node.get(part), dict):
-                raise ConfigError(f"--set {key}: no config section {part!r}", "see model/config.py")
-            node = node[part]
-        if last not in node:
-            raise ConfigError(f"--set {key}: unknown key {last!r}", f"known: {', '.join(sorted(node))}")
-        node[last] = value
-    return ModelConfig.from_dict(data)
+    return override(cfg, assignments)
 
 
 def register(sub) -> None:
