@@ -47,6 +47,8 @@ class FootLockConfig:
     blend_in: int = 1  # frames over which a new lock's weight ramps from 0 to 1 (1: at once; the lock starts
     # where the joint is, so only the pull to the floor moves it, and later ramps let the foot slide first)
     blend_out: int = 3  # frames over which a released lock's weight ramps back to 0
+    peel: int = 0  # frames a released lock's horizontal weight stays ahead of its height's: a foot leaving the
+    # floor lifts before it travels (0: both blend out together)
     max_drift: float = 0.30  # metres: a lock whose free position moved further away is released
     max_reach: float = 0.99  # fraction of the leg's length the IK may stretch it to
     max_rise: float = 0.01  # metres per frame the body may rise back after it was lowered to reach a locked foot
@@ -56,6 +58,14 @@ class FootLockConfig:
     # joint this far above the floor (slower: proportionally less), so a foot that catches up with the body after a
     # lock, or swings low, steps over the floor instead of sliding along it (0: off)
     clearance_speed: float = 1.0  # m/s: the horizontal toe speed at which the full clearance applies
+    rigid_pin: bool = False  # an ankle whose contact begins while its toe is held is pinned where it was shown the
+    # frame before, hanging from the toe (False: where the model has it, and the foot's length then pulls the held
+    # toe over to it: a pop). A toe whose contact begins while its ankle is held is pulled to the floor either way.
+    kin_speed: float = 0.0  # m/s: a joint this slow (horizontally) on a foot whose lowest joint is within
+    # ``kin_height`` of the floor is in contact even where the contact value says not (0: off; the contact values only)
+    kin_height: float = 0.03  # metres: that foot's height
+    onset_speed: float = 0.0  # m/s: a new lock starts only once its joint's free horizontal speed is at most this
+    # (0: off, a lock starts on the contact's first frame wherever the joint is going)
     floor: float = 0.0  # height of the floor plane (metres)
     fps: float = 20.0  # frame rate of the positions (for the feet's speeds)
 
@@ -68,6 +78,8 @@ class RootTrackConfig:
     feed_forward: bool = True  # also apply the wanted offset's rate of change (low-passed at ``ff_cutoff``), so
     # a performer who keeps moving faster (or slower) than the model's avatar is followed without a lag that grows
     ff_cutoff: float = 0.0  # Hz: the low-pass of that rate (0: none; lower keeps more of the style's own sway)
+    snap_speed: float = 0.0  # m/s: a performer's root that moves faster than this in one frame jumped (a capture's
+    # reset, a teleport): the avatar jumps with it at once instead of gliding after it at ``max_speed`` (0: off)
 
 
 class ContactGate:
@@ -176,6 +188,9 @@ class FootLocker:
         self.locks = [_Lock() for _ in range(4)]
         self.drop = 0.0  # how far the body is lowered now so that the legs reach their locked feet
         self.last_toes: np.ndarray | None = None  # (2, 3) the toes' goals in the previous frame (their speed)
+        self.last_free_toes: np.ndarray | None = None  # (2, 3) the model's toes in the previous frame
+        self.last_free: list[tuple | None] = [None] * 4
+        self.last_goals: list[tuple | None] = [None] * 4  # each foot joint's goal in the previous frame  # each foot joint's free position in the previous frame
 
     def process(self, positions: np.ndarray, contacts: np.ndarray, lengths: np.ndarray | None = None) -> np.ndarray:
         """(T, 22, 3) positions, (T, 4) contacts -> (T, 22, 3) with feet locked and above the floor.
@@ -199,6 +214,10 @@ class FootLocker:
         if on and lk.target is not None and math.hypot(free[0] - lk.target[0], free[2] - lk.target[2]) > cfg.max_drift:
             on = False  # the model walked away from the lock: let go rather than stretch the leg
             self.gates[k].on = False
+        last, self.last_free[k] = self.last_free[k], free
+        if on and not lk.active and cfg.onset_speed > 0 and last is not None and \
+                math.hypot(free[0] - last[0], free[2] - last[2]) * cfg.fps > cfg.onset_speed:
+            on = False  # in contact but still moving fast: the lock starts on a later, slower frame
         if on and not lk.active:  # a new contact: hold it where it begins, on the floor
             lk.target, lk.active = pinned, True
         elif not on and lk.active:
@@ -209,6 +228,15 @@ class FootLocker:
             lk.weight = max(0.0, lk.weight - 1.0 / max(cfg.blend_out, 1))
             if lk.weight == 0.0:
                 lk.target = None
+
+    def _weights(self, lk: _Lock) -> tuple[float, float, float]:
+        """A lock's blend weight per axis (x, y, z): a releasing lock's horizontal weight runs ``peel`` steps
+        behind its height's, so the foot lifts before it travels."""
+        w = lk.weight
+        if lk.active or self.cfg.peel <= 0:
+            return w, w, w
+        wh = min(1.0, w + self.cfg.peel / max(self.cfg.blend_out, 1))
+        return wh, w, wh
 
     def _plan(self, p: np.ndarray, c: np.ndarray, bones: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The sequential pass over (T, 22, 3) positions: each foot's ankle and toe goals (T, 2, 2, 3), whether
@@ -231,20 +259,31 @@ class FootLocker:
                 # where the foot would be planted now: shifted down so its lowest joint is on the floor
                 drop = min(a[1], tt[1]) - cfg.floor
                 for k, free in enumerate((a, tt)):
-                    on = self.gates[2 * side + k].step(ct[2 * side + k])
-                    self._update_lock(2 * side + k, on, free, (free[0], free[1] - drop, free[2]))
+                    c_k, last = ct[2 * side + k], self.last_free[2 * side + k]
+                    if cfg.kin_speed > 0 and last is not None and drop <= cfg.kin_height and \
+                            math.hypot(free[0] - last[0], free[2] - last[2]) * cfg.fps <= cfg.kin_speed:
+                        c_k = 1.0  # the foot is low and this joint slow: in contact whatever the contact value says
+                    on = self.gates[2 * side + k].step(c_k)
+                    held, shown = self.locks[2 * side + 1 - k], self.last_goals[2 * side + k]
+                    if cfg.rigid_pin and k == 0 and held.active and held.target is not None and shown is not None:
+                        # the toe is held and the ankle hangs from it at the foot's length: a heel that comes down
+                        # now is pinned where it was shown (where the model has it would pull the held toe over)
+                        pinned = shown
+                    else:
+                        pinned = (free[0], free[1] - drop, free[2])
+                    self._update_lock(2 * side + k, on, free, pinned)
                 la, lt = self.locks[2 * side], self.locks[2 * side + 1]
                 if la.target is None:
                     ag = (a[0], a[1], a[2])
                 else:
-                    w = la.weight
-                    ag = tuple((1 - w) * a[i] + w * la.target[i] for i in range(3))
+                    ws = self._weights(la)
+                    ag = tuple((1 - ws[i]) * a[i] + ws[i] * la.target[i] for i in range(3))
                 tf = tuple(ag[i] + (tt[i] - a[i]) for i in range(3))  # the toe moves rigidly with the ankle
                 if lt.target is None:
                     tg = tf
                 else:
-                    w = lt.weight
-                    tg = tuple((1 - w) * tf[i] + w * lt.target[i] for i in range(3))
+                    ws = self._weights(lt)
+                    tg = tuple((1 - ws[i]) * tf[i] + ws[i] * lt.target[i] for i in range(3))
                 # keep the foot's length exact: the less locked end gives way
                 if lt.weight > la.weight:
                     u = _unit3(ag[0] - tg[0], ag[1] - tg[1], ag[2] - tg[2])
@@ -253,6 +292,7 @@ class FootLocker:
                     u = _unit3(tg[0] - ag[0], tg[1] - ag[1], tg[2] - ag[2])
                     tg = tuple(ag[i] + l_foot * u[i] for i in range(3))
                 goals[t, side, 0], goals[t, side, 1] = ag, tg
+                self.last_goals[2 * side], self.last_goals[2 * side + 1] = ag, tg
                 locked[t, side] = max(la.weight, lt.weight)
                 on_foot = locked[t, side] > 0
                 if on_foot:  # how far the body must come down for this leg to reach its locked ankle
@@ -267,18 +307,27 @@ class FootLocker:
             drops[t] = self.drop
         return goals, locked, drops
 
+    def _speed(self, x: np.ndarray, last: np.ndarray | None) -> np.ndarray:
+        """(T, 2, 3) toe positions and the block's previous frame (2, 3) -> (T, 2) horizontal speeds (m/s)."""
+        prev = x[:1] if last is None else last[None]
+        step = np.diff(np.concatenate([prev, x]), axis=0)[..., [0, 2]]  # (T, 2, 2)
+        return np.linalg.norm(step, axis=-1) * self.cfg.fps
+
     def _reach(self, p: np.ndarray, goals: np.ndarray, locked: np.ndarray, drops: np.ndarray,
                bones: np.ndarray) -> None:
         """Every frame at once: the body lowered, the floor, the legs' IK to their goals; p (T, 22, 3) in place."""
         floor, cfg = self.cfg.floor, self.cfg
         goal_toes = goals[:, :, 1]  # (T, 2, 3) where each toe goes (locks blended in), before any lift
         lift = np.zeros((len(p), 2))  # (T, 2) the clearance each foot keeps
+        free_toes = p[:, list(TOES)]  # (T, 2, 3) where the model put the toes
         if cfg.clearance > 0:
-            prev = goal_toes[:1] if self.last_toes is None else self.last_toes[None]
-            step = np.diff(np.concatenate([prev, goal_toes]), axis=0)[..., [0, 2]]  # (T, 2, 2)
-            speed = np.linalg.norm(step, axis=-1) * cfg.fps  # (T, 2) m/s
+            speed = self._speed(goal_toes, self.last_toes)  # (T, 2) m/s
+            if cfg.peel > 0:  # a releasing foot held in place while the model's foot swings away: it lifts
+                releasing = (locked > 0.0) & (locked < 1.0)  # (T, 2)
+                speed = np.where(releasing, np.maximum(speed, self._speed(free_toes, self.last_free_toes)), speed)
             lift = cfg.clearance * np.minimum(speed / cfg.clearance_speed, 1.0) * (locked < 1.0)  # not while held
         self.last_toes = goal_toes[-1].copy()
+        self.last_free_toes = free_toes[-1].copy()
         p[:, :, 1] -= drops[:, None]
         for side in (0, 1):
             hip, knee, ankle, toe = HIPS[side], KNEES[side], ANKLES[side], TOES[side]
@@ -321,6 +370,7 @@ class RootTracker:
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the correction applied last frame
     last_want: np.ndarray | None = None  # the offset the last frame wanted (feed_forward)
     rate: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the (low-passed) change of the wanted offset
+    last_ref: np.ndarray | None = None  # the reference root of the previous frame (snap_speed)
 
     def process(self, positions: np.ndarray, reference_root: np.ndarray) -> np.ndarray:
         """(T, 22, 3) positions, (T, 3) reference root (the performer's pelvis) -> translated positions."""
@@ -328,7 +378,13 @@ class RootTracker:
         step_max = self.cfg.max_speed / self.fps
         for t in range(len(out)):
             want = np.array([reference_root[t, 0] - positions[t, 0, 0], 0.0, reference_root[t, 2] - positions[t, 0, 2]])
+            ref = reference_root[t]
             rate = 0.0  # feed-forward: how the gap changes this frame (the offset follows it at once)
+            if self.cfg.snap_speed > 0 and self.last_want is not None and self.last_ref is not None and \
+                    math.hypot(ref[0] - self.last_ref[0], ref[2] - self.last_ref[2]) * self.fps > self.cfg.snap_speed:
+                self.offset = self.offset + (want - self.last_want)  # the performer jumped: so does the avatar
+                self.last_want = want
+            self.last_ref = np.array(ref, dtype=np.float64)
             if self.cfg.feed_forward and self.last_want is not None:
                 rate = want - self.last_want  # (3,)
                 if self.cfg.ff_cutoff > 0:

@@ -201,3 +201,119 @@ def test_root_tracker_feed_forward_follows_a_performer_who_keeps_walking_faster(
     rt = RootTracker(20.0, ff_cfg)
     parts = np.concatenate([rt.process(p[:31], ref[:31]), rt.process(p[31:], ref[31:])])
     assert np.array_equal(parts, RootTracker(20.0, ff_cfg).process(p, ref))
+
+
+def _frames(fl: FootLocker, p: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Process frame by frame: the output (T, 22, 3) and each foot joint's lock state after each frame (T, 4)."""
+    out, active = [], []
+    for t in range(len(p)):
+        out.append(fl.process(p[t:t + 1], c[t:t + 1]))
+        active.append(fl.contact_state())
+    return np.concatenate(out), np.array(active)
+
+
+def test_a_lock_starts_only_once_its_joint_is_slow_with_onset_speed() -> None:
+    """Contacts that begin 3 frames early, while the swinging foot still moves fast: by default a lock starts on
+    the contact's first frame at any speed; with ``onset_speed`` it waits for a frame where the joint's free
+    horizontal speed is at most that. Block by block still equals one call."""
+    from dataclasses import replace
+
+    from morphostyle.motion.footlock import FootLockConfig
+
+    p, c = _sliding_walk()
+    c = np.roll(c, -3, axis=0)  # each contact now begins in the swing's last frames
+    bones = np.r_[0.0, _bones(p[:1])[0]]
+    free_speed = np.r_[0.0, np.linalg.norm(np.diff(p[:, TOES[0]][:, [0, 2]], axis=0), axis=-1) * 20.0]  # (T,)
+    onsets = {}
+    for v in (0.0, 0.8):
+        cfg = replace(FootLockConfig(), onset_speed=v)
+        _, active = _frames(FootLocker(bones, cfg), p, c)
+        starts = np.where(np.diff(active[:, 1].astype(int)) == 1)[0] + 1  # frames where the left toe's lock starts
+        onsets[v] = free_speed[starts]
+        fl = FootLocker(bones, cfg)
+        whole = FootLocker(bones, cfg).process(p, c)
+        assert np.array_equal(np.concatenate([fl.process(p[a:a + n], c[a:a + n]) for a, n in ((0, 13), (13, 147))]),
+                              whole)
+    assert len(onsets[0.0]) >= 4 and onsets[0.0].max() > 0.8  # the fixture's contacts begin on fast frames
+    assert len(onsets[0.8]) >= 4 and onsets[0.8].max() <= 0.8
+
+
+def test_a_released_foot_lifts_before_it_travels_with_peel() -> None:
+    """With ``peel`` the first frame after a lock lets go keeps the held ankle's horizontal place (the foot lifts,
+    the model's foot having swung away); without it the foot already travels a third of the way back."""
+    from dataclasses import replace
+
+    from morphostyle.motion.footlock import FootLockConfig
+
+    p, c = _sliding_walk(slide=0.02)
+    bones = np.r_[0.0, _bones(p[:1])[0]]
+    moved = {}
+    for peel in (0, 1):
+        cfg = replace(FootLockConfig(), peel=peel)
+        out, active = _frames(FootLocker(bones, cfg), p, c)
+        ends = np.where(np.diff(active[:, 1].astype(int)) == -1)[0] + 1  # the first frame of each release
+        ends = ends[ends < len(p) - 1]
+        assert len(ends) >= 4
+        moved[peel] = [np.linalg.norm((out[ends, j] - out[ends - 1, j])[:, [0, 2]], axis=-1) for j in (7, 10)]
+        if peel:
+            assert (out[ends, TOES[0], 1] >= out[ends - 1, TOES[0], 1] - 1e-9).all()  # it goes up, not down
+    assert moved[0][0].min() > 0.02 and moved[0][1].min() > 0.02  # without it: a third of the way back
+    assert moved[1][0].max() < 1e-6  # with it the ankle stays over its place and the toe only turns up about it
+    assert moved[1][1].max() < 0.01
+
+
+def test_a_heel_that_comes_down_under_a_held_toe_does_not_pull_the_toe_with_rigid_pin() -> None:
+    """A toe held while the model's foot drifts away, then the ankle's contact begins: pinned where the model has
+    it, the foot's length pulls the held toe over to it (a pop); with ``rigid_pin`` the toe does not move."""
+    from dataclasses import replace
+
+    from morphostyle.motion.footlock import FootLockConfig
+
+    p, c = _sliding_walk(slide=0.02)
+    c[:, 0] = 0.0  # the left ankle's contact: none ...
+    stance = np.flatnonzero(c[:, 1] > 0.5)
+    later = stance[np.r_[True, np.diff(stance) > 1]] + 4  # ... until 4 frames into each toe contact
+    for t in later:
+        c[t:t + 5, 0] = np.where(c[t:t + 5, 1] > 0.5, 1.0, 0.0)
+    bones = np.r_[0.0, _bones(p[:1])[0]]
+    jumps = {}
+    for rigid in (False, True):
+        out, active = _frames(FootLocker(bones, replace(FootLockConfig(), rigid_pin=rigid)), p, c)
+        held = active[1:, 1] & active[:-1, 1]  # frames t where the toe was held at t-1 and t
+        jumps[rigid] = np.linalg.norm(np.diff(out[:, TOES[0]], axis=0), axis=-1)[held].max()
+    assert jumps[False] > 0.005
+    assert jumps[True] < 1e-9
+
+
+def test_a_low_slow_foot_is_held_without_contact_values_with_kin_speed() -> None:
+    """Contact values all 0 (a decoder that missed them): the walk's stance toes float 4 cm and slide at 0.16 m/s;
+    with ``kin_speed`` a joint that slow on a foot that low (``kin_height``) is in contact and held."""
+    from dataclasses import replace
+
+    from morphostyle.motion.footlock import FootLockConfig
+
+    p, _ = _sliding_walk()
+    none = np.zeros((len(p), 4))
+    bones = np.r_[0.0, _bones(p[:1])[0]]
+    off = FootLocker(bones).process(p, none)
+    on = FootLocker(bones, replace(FootLockConfig(), kin_speed=0.5, kin_height=0.05)).process(p, none)
+    assert toe_skate(off, 20.0) > 0.8 * toe_skate(p, 20.0)
+    assert toe_skate(on, 20.0) < 0.25 * toe_skate(p, 20.0)
+
+
+def test_root_tracker_jumps_with_a_performer_who_jumps_with_snap_speed() -> None:
+    """A performer's root that jumps 2 m in a frame (a capture's reset): with ``snap_speed`` below that the avatar
+    jumps with it in the same frame and stays on the path; block by block equals one call."""
+    from morphostyle.motion.footlock import RootTrackConfig
+
+    p, _ = _sliding_walk(200)
+    ref = p[:, 0] + [0.5, 0.0, 0.0]
+    ref[60:] += [0.0, 0.0, 2.0]
+    cfg = RootTrackConfig(snap_speed=10.0)
+    out = RootTracker(20.0, cfg).process(p, ref)
+    err = np.linalg.norm((out[:, 0] - ref)[:, [0, 2]], axis=-1)
+    assert err[60:].max() < 1e-3 and err[40:60].max() < 1e-3
+    glide = RootTracker(20.0, RootTrackConfig(snap_speed=0.0)).process(p, ref)
+    assert np.linalg.norm((glide[60:70, 0] - ref[60:70])[:, [0, 2]], axis=-1).min() > 0.4  # without it: a glide
+    rt = RootTracker(20.0, cfg)
+    assert np.array_equal(np.concatenate([rt.process(p[:60], ref[:60]), rt.process(p[60:], ref[60:])]), out)
