@@ -47,24 +47,27 @@ class FootLockConfig:
     blend_in: int = 1  # frames over which a new lock's weight ramps from 0 to 1 (1: at once; the lock starts
     # where the joint is, so only the pull to the floor moves it, and later ramps let the foot slide first)
     blend_out: int = 3  # frames over which a released lock's weight ramps back to 0
-    peel: int = 0  # frames a released lock's horizontal weight stays ahead of its height's: a foot leaving the
+    peel: int = 1  # frames a released lock's horizontal weight stays ahead of its height's: a foot leaving the
     # floor lifts before it travels (0: both blend out together)
     max_drift: float = 0.30  # metres: a lock whose free position moved further away is released
     max_reach: float = 0.99  # fraction of the leg's length the IK may stretch it to
     max_rise: float = 0.01  # metres per frame the body may rise back after it was lowered to reach a locked foot
+    rise_gain: float = 0.1  # fraction of the excess drop (lowered further than the legs now need) the body rises back
+    # each frame, at most ``max_rise`` (0: always ``max_rise``); a body lowered a little rises back slowly, so the
+    # few millimetres a still avatar's legs need from frame to frame do not bob it up and down
     free_drop: bool = False  # a foot that is not locked moves down with a lowered body (False: it keeps its height,
     # the knee bends; True put swinging feet on the floor of a lowered runner, where they slid)
     clearance: float = 0.04  # metres: a foot not held, moving at ``clearance_speed`` or faster, keeps its lowest
     # joint this far above the floor (slower: proportionally less), so a foot that catches up with the body after a
     # lock, or swings low, steps over the floor instead of sliding along it (0: off)
     clearance_speed: float = 1.0  # m/s: the horizontal toe speed at which the full clearance applies
-    rigid_pin: bool = False  # an ankle whose contact begins while its toe is held is pinned where it was shown the
+    rigid_pin: bool = True  # an ankle whose contact begins while its toe is held is pinned where it was shown the
     # frame before, hanging from the toe (False: where the model has it, and the foot's length then pulls the held
     # toe over to it: a pop). A toe whose contact begins while its ankle is held is pulled to the floor either way.
-    kin_speed: float = 0.0  # m/s: a joint this slow (horizontally) on a foot whose lowest joint is within
+    kin_speed: float = 0.5  # m/s: a joint this slow (horizontally) on a foot whose lowest joint is within
     # ``kin_height`` of the floor is in contact even where the contact value says not (0: off; the contact values only)
     kin_height: float = 0.03  # metres: that foot's height
-    onset_speed: float = 0.0  # m/s: a new lock starts only once its joint's free horizontal speed is at most this
+    onset_speed: float = 1.5  # m/s: a new lock starts only once its joint's free horizontal speed is at most this
     # (0: off, a lock starts on the contact's first frame wherever the joint is going)
     floor: float = 0.0  # height of the floor plane (metres)
     fps: float = 20.0  # frame rate of the positions (for the feet's speeds)
@@ -72,13 +75,13 @@ class FootLockConfig:
 
 @dataclass(frozen=True)
 class RootTrackConfig:
-    max_speed: float = 3.0  # metres per second: the largest horizontal correction speed (bounds the glide when the
-    # performer's root jumps, as on a capture's reset frame)
+    max_speed: float = 3.0  # metres per second: the largest horizontal correction speed (below ``snap_speed``, a
+    # gap that opens faster than the avatar can follow is closed in a glide)
     gain: float = 0.25  # fraction of the remaining offset corrected per frame (below the speed bound)
     feed_forward: bool = True  # also apply the wanted offset's rate of change (low-passed at ``ff_cutoff``), so
     # a performer who keeps moving faster (or slower) than the model's avatar is followed without a lag that grows
     ff_cutoff: float = 0.0  # Hz: the low-pass of that rate (0: none; lower keeps more of the style's own sway)
-    snap_speed: float = 0.0  # m/s: a performer's root that moves faster than this in one frame jumped (a capture's
+    snap_speed: float = 10.0  # m/s: a performer's root that moves faster than this in one frame jumped (a capture's
     # reset, a teleport): the avatar jumps with it at once instead of gliding after it at ``max_speed`` (0: off)
 
 
@@ -106,7 +109,7 @@ class ContactGate:
 @dataclass
 class _Lock:
     target: tuple[float, float, float] | None = None  # where the joint is held
-    weight: float = 0.0  # current blend weight in [0, 1]
+    weight: float = 0.0  # current blend weight in [0, 1] (below 0 while a released lock's horizontal blend lags, peel)
     active: bool = False  # the contact is on (ramping in or held) rather than releasing
 
 
@@ -189,8 +192,8 @@ class FootLocker:
         self.drop = 0.0  # how far the body is lowered now so that the legs reach their locked feet
         self.last_toes: np.ndarray | None = None  # (2, 3) the toes' goals in the previous frame (their speed)
         self.last_free_toes: np.ndarray | None = None  # (2, 3) the model's toes in the previous frame
-        self.last_free: list[tuple | None] = [None] * 4
-        self.last_goals: list[tuple | None] = [None] * 4  # each foot joint's goal in the previous frame  # each foot joint's free position in the previous frame
+        self.last_free: list[tuple | None] = [None] * 4  # each foot joint's free position in the previous frame
+        self.last_goals: list[tuple | None] = [None] * 4  # each foot joint's goal in the previous frame
 
     def process(self, positions: np.ndarray, contacts: np.ndarray, lengths: np.ndarray | None = None) -> np.ndarray:
         """(T, 22, 3) positions, (T, 4) contacts -> (T, 22, 3) with feet locked and above the floor.
@@ -223,10 +226,11 @@ class FootLocker:
         elif not on and lk.active:
             lk.active = False
         if lk.active:
-            lk.weight = min(1.0, lk.weight + 1.0 / max(cfg.blend_in, 1))
-        else:
-            lk.weight = max(0.0, lk.weight - 1.0 / max(cfg.blend_out, 1))
-            if lk.weight == 0.0:
+            lk.weight = min(1.0, max(lk.weight, 0.0) + 1.0 / max(cfg.blend_in, 1))
+        else:  # the weight runs on below 0 for the ``peel`` steps the horizontal blend lags behind (_weights)
+            end = -cfg.peel / max(cfg.blend_out, 1)
+            lk.weight = max(end, lk.weight - 1.0 / max(cfg.blend_out, 1))
+            if lk.weight <= end + 1e-9:
                 lk.target = None
 
     def _weights(self, lk: _Lock) -> tuple[float, float, float]:
@@ -236,7 +240,7 @@ class FootLocker:
         if lk.active or self.cfg.peel <= 0:
             return w, w, w
         wh = min(1.0, w + self.cfg.peel / max(self.cfg.blend_out, 1))
-        return wh, w, wh
+        return wh, max(w, 0.0), wh
 
     def _plan(self, p: np.ndarray, c: np.ndarray, bones: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The sequential pass over (T, 22, 3) positions: each foot's ankle and toe goals (T, 2, 2, 3), whether
@@ -285,7 +289,8 @@ class FootLocker:
                     ws = self._weights(lt)
                     tg = tuple((1 - ws[i]) * tf[i] + ws[i] * lt.target[i] for i in range(3))
                 # keep the foot's length exact: the less locked end gives way
-                if lt.weight > la.weight:
+                wa, wt = max(la.weight, 0.0), max(lt.weight, 0.0)  # how far each joint is still held down
+                if wt > wa:
                     u = _unit3(ag[0] - tg[0], ag[1] - tg[1], ag[2] - tg[2])
                     ag = tuple(tg[i] + l_foot * u[i] for i in range(3))
                 else:
@@ -293,7 +298,7 @@ class FootLocker:
                     tg = tuple(ag[i] + l_foot * u[i] for i in range(3))
                 goals[t, side, 0], goals[t, side, 1] = ag, tg
                 self.last_goals[2 * side], self.last_goals[2 * side + 1] = ag, tg
-                locked[t, side] = max(la.weight, lt.weight)
+                locked[t, side] = max(wa, wt)
                 on_foot = locked[t, side] > 0
                 if on_foot:  # how far the body must come down for this leg to reach its locked ankle
                     hip = hips[t][side]
@@ -303,7 +308,8 @@ class FootLocker:
                     if h2 < reach * reach:
                         need = max(need, -vy - math.sqrt(reach * reach - h2))
             # lower the body (never raise it faster than max_rise) until both legs reach their locked ankles
-            self.drop = max(need, self.drop - cfg.max_rise, 0.0)
+            rise = cfg.max_rise if cfg.rise_gain <= 0 else min(cfg.max_rise, cfg.rise_gain * (self.drop - need))
+            self.drop = max(need, self.drop - rise, 0.0)
             drops[t] = self.drop
         return goals, locked, drops
 

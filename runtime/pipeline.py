@@ -159,6 +159,13 @@ class StreamPipeline:
         self.crossfade = W.TailCrossFade()  # rows the last job computed beyond what it emitted
         self.finisher = W.Finisher(finish)  # root, fitted rest, floor, foot locks, root tracking, block to block
         self.frame0: W.PerformerFrame | None = None  # the output world seen from the performer's
+        # still frames around a positions stream (FinishConfig.still_pad, as the offline path pads a clip): ``lead``
+        # copies of the first frame go into the buffer before it, and at ``flush`` as many of the last after it; their
+        # output frames are finished (the model's window edges and the finishing's start fall on them) but not sent.
+        # Frame indices inside the pipeline count the lead; blocks carry the stream's own (internal - lead).
+        self.pad = self.finisher.cfg.still_pad
+        self.lead = 0
+        self.last_real: int | None = None  # internal index of the stream's last frame, once flushed with a pad
 
     # ------------------------------------------------------------------------------- input
 
@@ -207,6 +214,9 @@ class StreamPipeline:
             if self.frame0 is None and len(new):
                 self.frame0 = W.performer_frame(np.asarray(new[0], np.float64), self.params.body.skeleton,
                                                 self.finisher.cfg.root_scale)
+                if self.pad:  # the performer stood still before the first frame (not sent: ``lead``)
+                    new = np.concatenate([np.repeat(new[:1], self.pad, axis=0), new])
+                    self.lead = self.pad
         self.n_src += window.num_frames
         if len(new):
             self._buf = np.concatenate([self._buf, new]) if len(self._buf) else np.array(new)
@@ -238,10 +248,30 @@ class StreamPipeline:
         """The last job (rows cut to what arrived, window aligned to the end, ``final``); none if no
         row is left to send."""
         self.flushed = True
+        if self.lead and self.last_real is None and len(self._buf):
+            return self._flush_padded(now)
         span = self.plan.final_span(self.jobs_made, self.rows)
         if span.empty:  # every row went out; only the last frame (the one no row describes) is left
             return [self._make(span, now)] if self.finisher.last is not None and self.rows > 0 else []
         return [self._make(span, now)]
+
+    def _flush_padded(self, now: float) -> list[Job]:
+        """``flush`` of a padded stream: the last frame held for ``pad`` more frames, then the windows up to the
+        one that emits the stream's last frame, which is ``final`` (those after it would emit padding only)."""
+        self.last_real = self.n_frames - 1
+        self._buf = np.concatenate([self._buf, np.repeat(self._buf[-1:], self.pad, axis=0)])
+        self.n_frames += self.pad
+        jobs = []
+        while True:
+            span = self.plan.span(self.jobs_made)
+            if self.rows < span.stop:
+                break
+            if span.emit_to > self.last_real:  # this window emits the last frame: the stream ends with it
+                jobs.append(self._make(W.Span(span.start, span.stop, span.emit_from, span.emit_to, True), now))
+                return jobs
+            jobs.append(self._make(span, now))
+        jobs.append(self._make(self.plan.final_span(self.jobs_made, self.rows), now))
+        return jobs
 
     # ------------------------------------------------------------------------------ changes
 
@@ -259,7 +289,7 @@ class StreamPipeline:
         if crossfade > 0:
             self.fade = Fade(self.params, effective, int(crossfade))
         self.params = new
-        return effective
+        return max(effective - self.lead, 0)  # the stream's own frame index
 
     # ------------------------------------------------------------------------------- output
 
@@ -311,9 +341,11 @@ class StreamPipeline:
         self.begun_next += len(rows) + int(job.final)
         return self.finisher.prepare(rows, lengths, skeleton, job.final, reference, source)
 
-    def complete_end(self, job: Job, done: W.Finished) -> Block:
-        """The finished frames of ``complete_begin``'s block -> the job's ``Block``."""
-        return self._block(done, job)
+    def complete_end(self, job: Job, done: W.Finished) -> Block | None:
+        """The finished frames of ``complete_begin``'s block -> the job's ``Block``; None if all of them were padding
+        (``still_pad``: nothing to send)."""
+        block = self._block(done, job)
+        return block if len(block.frame_index) or block.final else None
 
     def _reference(self, n: int) -> np.ndarray | None:
         """The performer's root for the next n output frames of the blocks begun, in the output's world
@@ -338,11 +370,16 @@ class StreamPipeline:
     def _block(self, done: W.Finished, job: Job) -> Block:
         """Finished frames -> the job's ``Block``: output frame indices and the source frames they answer."""
         n = len(done.positions)
-        idx = np.arange(self.out_next, self.out_next + n, dtype=np.int64)
+        idx = np.arange(self.out_next, self.out_next + n, dtype=np.int64)  # internal (the lead counted)
         self.out_next += n
+        keep = idx >= self.lead
+        if self.last_real is not None:
+            keep &= idx <= self.last_real
+        sel = np.flatnonzero(keep)  # the stream's own frames, padding cut
+        idx = idx[sel] - self.lead
         src = idx if self.input_kind == "features" else self.resampler.source_frame(idx)
         if self.input_kind == "features":
             src = np.minimum(src, max(self.n_src - 1, 0))
         f32 = np.float32
-        return Block(idx, np.asarray(src, np.int64), done.positions.astype(f32), done.rotations.astype(f32),
-                     done.root.astype(f32), done.heading.astype(f32), job.final, job.ready_t)
+        return Block(idx, np.asarray(src, np.int64), done.positions[sel].astype(f32), done.rotations[sel].astype(f32),
+                     done.root[sel].astype(f32), done.heading[sel].astype(f32), job.final, job.ready_t)

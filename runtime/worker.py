@@ -673,8 +673,9 @@ class Worker:
             try:
                 if isinstance(done, Exception):
                     raise done  # e.g. a hostile source whose output is not finite
-                if done is not None:
-                    self._send_block(s, job.pipe.complete_end(job, done), start, end)
+                block = None if done is None else job.pipe.complete_end(job, done)
+                if block is not None:  # (None: the block was the stream's still padding only)
+                    self._send_block(s, block, start, end)
             except Exception as exc:
                 failed.add(id(job.pipe))
                 self._fail(job, exc)

@@ -166,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="foot-lock settings to try (motion.footlock.FootLockConfig fields, e.g. clearance=0.03)")
     ap.add_argument("--track", nargs="*", default=[], metavar="KEY=VALUE",
                     help="root-tracking settings to try (motion.footlock.RootTrackConfig fields, e.g. max_speed=3)")
+    ap.add_argument("--pad", type=int, default=None, metavar="N",
+                    help="still frames around each clip and stream (FinishConfig.still_pad; default the finishing's)")
     ap.add_argument("--smooth", nargs="*", default=[], metavar="KEY=VALUE",
                     help="stillness-filter settings to try (motion.smoothing.SmoothConfig fields, e.g. min_cutoff=0.3)")
     args = ap.parse_args(argv)
@@ -194,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
         st.config = replace(st.config, finish=override(st.config.finish, sets, "--lock/--track/--smooth"))
     except ConfigError as err:
         ap.error(str(err))
+    if args.pad is not None:
+        if args.pad < 0:
+            ap.error(f"--pad {args.pad}: use 0 (none) or a number of frames")
+        fin = replace(fin, still_pad=args.pad)
+        st.config = replace(st.config, finish=replace(st.config.finish, still_pad=args.pad))
     presets = sorted(st.presets)[: 2 if args.quick else None]
     bodies = BODIES[:1] if args.quick else BODIES
     rows: list[dict] = []

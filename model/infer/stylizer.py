@@ -307,12 +307,17 @@ class Stylizer:
     @staticmethod
     def features_of(positions: np.ndarray) -> np.ndarray:
         """Canonical joint positions (T, 22, 3) at 20 fps -> raw features (T - 1, 263)."""
+        return F.extract_features(Stylizer.checked_positions(positions)).astype(np.float32)
+
+    @staticmethod
+    def checked_positions(positions: np.ndarray) -> np.ndarray:
+        """Joint positions (T >= 2, 22, 3), finite, as float64; else a ``DataError`` that says what is wrong."""
         positions = np.asarray(positions, dtype=np.float64)
         if positions.ndim != 3 or positions.shape[1:] != (NUM_JOINTS, 3) or len(positions) < 2:
             raise DataError(f"motion must be joint positions (T >= 2, 22, 3), got shape {positions.shape}")
         if not np.isfinite(positions).all():
             raise DataError("motion contains NaN or infinite values")
-        return F.extract_features(positions).astype(np.float32)
+        return positions
 
     def normalize(self, feats: np.ndarray | torch.Tensor) -> torch.Tensor:
         x = torch.as_tensor(np.asarray(feats, np.float32), device=self.device)
@@ -420,13 +425,15 @@ class Stylizer:
         a = self.check_alpha(alpha)
         b = self.body(body)
         code = self.style_code(style, caption)
-        feats = self.features_of(content)  # (T - 1, 263)
+        content = self.checked_positions(content)
+        pad = self.config.finish.still_pad
+        padded = W.still_padded(content, pad)  # (pad + T + pad, 22, 3): still frames around the clip, cut below
+        feats = self.features_of(padded)  # (T + 2 pad - 1, 263)
         spans = self.plan.clip_spans(len(feats))
-        content = np.asarray(content, np.float64)
         frame = W.performer_frame(content[0], b.skeleton, self.config.finish.root_scale)
-        reference = W.reference_root(content[:, 0], frame)  # (T, 3) the input's root path
+        reference = W.reference_root(padded[:, 0], frame)  # (T + 2 pad, 3) the input's root path
         rows, done = W.finish_clip(spans, self._run_spans(feats, spans, code, b, a), b.skeleton, self.config.finish,
-                                   reference, feats)
+                                   reference, feats, pad=pad)
         return Stylized(done.positions, done.rotations, done.rest, rows.astype(np.float32), b, a)
 
     @property

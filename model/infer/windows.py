@@ -257,6 +257,10 @@ class FinishConfig:
     level_toes: bool = True  # the toes' End Sites point forward along the floor, not through it
     still: bool = True  # each joint is smoothed hard while the performer's same joint is still (motion/smoothing.py;
     # needs the input's rows, ``source``): a standing performer gives a standing avatar, a moving one is not delayed
+    still_pad: int = 10  # frames of the performer standing still (the first and the last frame repeated) added
+    # before a positions clip or stream and after it: the model's first and last windows, and the finishing's
+    # start, fall on them, and they are not output (0: none). A model window's first frames are unsettled, and a
+    # stream's last window has no lookahead; measured in docs/feet.md
     lock: FootLockConfig = field(default_factory=FootLockConfig)
     smooth: SmoothConfig = field(default_factory=lambda: SmoothConfig(hold_joints=ABOVE_LEGS))  # the stillness
     # filter's settings (``still``); the peak hold on the joints above the legs (the legs' own stillness is the feet's)
@@ -267,6 +271,8 @@ class FinishConfig:
             raise ConfigError(f"unknown root mode {self.root!r}", hint=f"use one of {', '.join(ROOT_MODES)}")
         if self.root_scale not in ("body", "none"):
             raise ConfigError(f"unknown root scale {self.root_scale!r}", hint="use body or none")
+        if self.still_pad < 0:
+            raise ConfigError(f"still_pad {self.still_pad} < 0", hint="use 0 (none) or a number of frames")
         if self.contacts not in CONTACT_SOURCES:
             raise ConfigError(f"unknown contact source {self.contacts!r}",
                               hint=f"use one of {', '.join(CONTACT_SOURCES)}")
@@ -280,6 +286,14 @@ class PerformerFrame:
     origin: np.ndarray  # (3,) the first frame's root on the floor plane (y = 0)
     yaw: np.ndarray  # (4,) quaternion turning the first frame to face +Z
     scale: float  # horizontal scale of the path: the avatar's leg length / the performer's (or 1)
+
+
+def still_padded(content: np.ndarray, pad: int) -> np.ndarray:
+    """(T, 22, 3) positions -> (pad + T + pad, 22, 3): the first and the last frame held for ``pad`` frames
+    (``FinishConfig.still_pad``; the offline path pads a clip so, a stream's pipeline pads the same way)."""
+    if pad <= 0 or len(content) == 0:
+        return content
+    return np.concatenate([np.repeat(content[:1], pad, axis=0), content, np.repeat(content[-1:], pad, axis=0)])
 
 
 def leg_length(pose: np.ndarray) -> float:
@@ -611,11 +625,12 @@ def stitch(spans: Sequence[Span], outs: Sequence[np.ndarray]) -> np.ndarray:
 
 def finish_clip(spans: Sequence[Span], outs: Sequence[np.ndarray], skeleton: Skeleton,
                 config: FinishConfig | None = None, reference: np.ndarray | None = None,
-                source: np.ndarray | None = None) -> tuple[np.ndarray, Finished]:
+                source: np.ndarray | None = None, pad: int = 0) -> tuple[np.ndarray, Finished]:
     """Window outputs over a whole clip's spans (``WindowPlan.clip_spans``) on the target ``skeleton``
     -> the cross-faded rows (N, 263) and the finished clip (N + 1 frames), on the floor: what a
     chunk-mode stream of the clip sends, block by block, then ``place_on_floor``. ``reference``
-    (N + 1, 3) and ``source`` (N, 263), the input's rows, are the whole clip's (``Finisher.block``)."""
+    (N + 1, 3) and ``source`` (N, 263), the input's rows, are the whole clip's (``Finisher.block``). ``pad``: the
+    clip was ``still_padded``; its first and last ``pad`` frames (and rows) are cut before the floor."""
     fade, fin = TailCrossFade(), Finisher(config)
     rows, blocks = [], []
     at = 0  # first frame of the next block
@@ -630,4 +645,10 @@ def finish_clip(spans: Sequence[Span], outs: Sequence[np.ndarray], skeleton: Ske
         src = None if source is None else source[at : at + len(r)]
         blocks.append(fin.block(r, lengths, skeleton, span.final, ref, src))
         at += len(r)
-    return np.concatenate(rows), place_on_floor(concat(blocks))
+    rows_all, done = np.concatenate(rows), concat(blocks)
+    if pad > 0:
+        n = len(done.positions) - 2 * pad  # the clip's own frames
+        keep = slice(pad, pad + n)
+        done = Finished(done.positions[keep], done.rotations[keep], done.root[keep], done.half_yaw[keep], done.rest)
+        rows_all = rows_all[pad : pad + n - 1]
+    return rows_all, place_on_floor(done)

@@ -104,7 +104,7 @@ def test_root_tracker_follows_at_bounded_speed() -> None:
     p, _ = _sliding_walk(200)
     ref = p[:, 0] + [0.5, 0.0, 0.0]  # the performer stands 0.5 m to the side
     ref[60:] += [0.0, 0.0, 2.0]  # and jumps 2 m ahead at frame 60 (a capture's reset frame)
-    out = RootTracker(20.0).process(p, ref)
+    out = RootTracker(20.0, RootTrackConfig(snap_speed=0.0)).process(p, ref)  # (not jumping with it: a glide)
     step = np.linalg.norm(np.diff(out[:, 0] - p[:, 0], axis=0), axis=-1)
     assert step.max() <= RootTrackConfig().max_speed / 20.0 + 1e-12  # at most max_speed of correction
     assert step.max() > 0.9 * RootTrackConfig().max_speed / 20.0  # which the jump needs
@@ -317,3 +317,32 @@ def test_root_tracker_jumps_with_a_performer_who_jumps_with_snap_speed() -> None
     assert np.linalg.norm((glide[60:70, 0] - ref[60:70])[:, [0, 2]], axis=-1).min() > 0.4  # without it: a glide
     rt = RootTracker(20.0, cfg)
     assert np.array_equal(np.concatenate([rt.process(p[:60], ref[:60]), rt.process(p[60:], ref[60:])]), out)
+
+
+def test_a_body_lowered_to_reach_its_feet_does_not_bob_with_rise_gain() -> None:
+    """A still stance whose body the model holds 10 cm too high, its hip joints jittering by up to 6 mm from frame to
+    frame: the locked feet need the body lowered, by an amount that changes with the jitter, so with a constant
+    ``max_rise`` the whole body bobs with it (down at once, back up at 1 cm a frame); with ``rise_gain`` it rises
+    back in proportion to its excess and stays still. Bones exact, feet held either way."""
+    from dataclasses import replace
+
+    from morphostyle.motion.footlock import FootLockConfig
+
+    p0, _ = _sliding_walk(1)
+    rng = np.random.default_rng(3)
+    n = 120
+    p = np.repeat(p0, n, axis=0)  # (T, 22, 3)
+    upper = [j for j in range(22) if j not in (4, 5, 7, 8, 10, 11)]
+    p[:, upper, 1] += 0.10
+    p[:, [1, 2], 1] += rng.uniform(0.0, 0.006, n)[:, None]  # the hips' jitter
+    c = np.ones((n, 4))
+    bones = np.r_[0.0, _bones(p0)[0]]
+    acc = {}
+    for gain in (0.0, 0.1):
+        out = FootLocker(bones, replace(FootLockConfig(), rise_gain=gain)).process(p, c)
+        acc[gain] = np.abs(np.diff(out[20:, 0, 1], 2)).mean()  # (the pelvis's vertical second difference)
+        legs = [j - 1 for j in (4, 5, 7, 8, 10, 11)]
+        assert np.abs(_bones(out)[:, legs] - bones[1:][legs]).max() < 1e-9
+        assert np.abs(out[:, TOES, :] - out[:1, TOES, :]).max() < 1e-9  # the feet do not move
+    assert acc[0.0] > 0.002  # the jitter's millimetres
+    assert acc[0.1] < 0.25 * acc[0.0]

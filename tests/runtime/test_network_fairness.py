@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import zmq
 
+from morphostyle.model.infer.windows import FinishConfig
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.client import Client, ClientError
 from morphostyle.protocol.codec import Sequencer, decode, encode
@@ -133,12 +134,14 @@ def test_live_windows_fill_a_batch_up_to_the_live_budget_and_chunk_windows_keep_
             sids = [f"l{i}" for i in range(6)]
             for sid in sids:
                 c.open_stream(sid, fps=20.0, mode="stream", hop=2, lookahead=0)
-            for sid in sids:
-                c.send_window(sid, positions=walk[:25])  # 24 rows: 12 hops a stream, 72 windows in all
+            pad = FinishConfig().still_pad  # the still frames a positions stream begins with (not sent)
+            for sid in sids:  # with the pad, 24 rows: 12 hops a stream, 72 windows in all
+                c.send_window(sid, positions=walk[: 25 - pad])
+            sent = 6 * (12 - pad // 2)  # the hops that emit only padding send nothing
             n = 0
-            while n < 72 and (msg := c.recv(60)) is not None:
+            while n < sent and (msg := c.recv(60)) is not None:
                 n += isinstance(msg, m.Frames)
-            assert n == 72 and w.windows_run == 72
+            assert n == sent and w.windows_run == 72
             assert (w.windows_run / w.batches >= 3) == many and (w.windows_run / w.batches < 2) == (not many), (
                 live_budget, w.batches)
             c.close()

@@ -41,7 +41,8 @@ def st():
     from morphostyle.model.infer.windows import FinishConfig
 
     torch.set_num_threads(1)
-    return Stylizer.load(config=StylizerConfig(device="cpu", finish=FinishConfig(root="model")))
+    # (a features stream is not padded: the offline side leaves its clip unpadded too, still_pad=0)
+    return Stylizer.load(config=StylizerConfig(device="cpu", finish=FinishConfig(root="model", still_pad=0)))
 
 
 @pytest.fixture(scope="module")

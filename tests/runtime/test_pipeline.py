@@ -128,8 +128,10 @@ def test_a_jobs_features_are_its_windows_whatever_was_computed_before(st, walk, 
     from morphostyle.motion import features as F
 
     kw = {"hop": 3, "lookahead": 2} if mode == "stream" else {}
+    from morphostyle.model.infer.windows import still_padded
+
     pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode=mode, **kw)
-    positions = walk.astype(np.float64)
+    positions = still_padded(walk.astype(np.float64), pipe.pad)  # the stream as the pipeline buffers it
     _, jobs = run(st, pipe, walk, [4, 1, 7] * 200)
     assert len(jobs) >= (3 if mode == "chunk" else 100)
     for j in jobs:
@@ -200,7 +202,9 @@ def test_jobs_finished_together_as_the_worker_does_equal_jobs_finished_one_by_on
         done = iter(finish_blocks([b for _, b in begun if b is not None]))
         for j, b in begun:
             if b is not None:
-                out[together.index(j.pipe)].append(j.pipe.complete_end(j, next(done)))
+                blk = j.pipe.complete_end(j, next(done))
+                if blk is not None:  # (None: the stream's still padding only)
+                    out[together.index(j.pipe)].append(blk)
 
     for first in range(0, len(walk), 40):
         jobs = []
@@ -252,11 +256,13 @@ def test_set_style_applies_from_the_next_window_and_crossfades(st, walk):
     blocks, jobs = run(st, pipe, walk, [20] * 30, changes={200: change})
     out = cat(blocks, "positions")
     eff = effective[0]
-    assert eff == CHUNK - 32  # 200 frames had arrived: window 0 was planned, window 1 (rows 164..360) is next
+    # 200 frames had arrived (after the still lead of ``pipe.lead`` frames): window 0 was planned, window 1 (rows
+    # 164..360 of the padded stream) is next, and its first row is the stream's frame 164 - lead
+    assert eff == CHUNK - 32 - pipe.lead
     assert np.allclose(out[:eff], plain[:eff], atol=1e-5)  # nothing before the effective frame changes
     assert np.abs(out[eff + 60 :] - plain[eff + 60 :]).max() > 1e-3  # the new style is in use after the fade
     faded = [j for j in jobs if j.weights is not None]
-    assert faded and faded[0].start == eff
+    assert faded and faded[0].start == eff + pipe.lead
     steps = np.linalg.norm(np.diff(cat(blocks, "root"), axis=0), axis=-1)
     assert steps[eff - 1 : eff + 41].max() <= steps.max()
 
@@ -286,11 +292,37 @@ def test_set_body_changes_bone_lengths_through_a_crossfade_and_set_alpha_zero_is
 
 def test_the_last_frame_goes_out_even_when_every_row_already_did(st, walk):
     # stream mode without lookahead, 201 frames: the jobs emit rows 0..199, the flush sends frame 200 alone
+    from morphostyle.model.infer.windows import FinishConfig
+
+    # (unpadded, as a features stream is: a padded stream's last frame has rows after it)
     pipe = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode="stream",
-                          hop=10, lookahead=0)
+                          hop=10, lookahead=0, finish=FinishConfig(still_pad=0))
     blocks, jobs = run(st, pipe, walk[:201], [10] * 21)
     assert jobs[-1].final and jobs[-1].start == jobs[-1].stop == 200
     assert np.array_equal(cat(blocks, "frame_index"), np.arange(201)) and blocks[-1].final
     root = cat(blocks, "root")
     steps = np.linalg.norm(np.diff(root, axis=0), axis=-1)
     assert steps[-1] <= 2 * steps[:-1].max()
+
+
+@pytest.mark.parametrize(("mode", "kw"), [("chunk", {}), ("stream", {"hop": 2, "lookahead": 2}),
+                                          ("stream", {"hop": 10, "lookahead": 10})])
+def test_a_padded_stream_sends_its_own_frames_as_an_unpadded_stream_of_the_padded_clip_would(st, walk, mode, kw):
+    """``still_pad``: the pipeline holds the first frame for ``pad`` frames before a positions stream and the last
+    for ``pad`` frames after it. It sends exactly the stream's frames (0..T-1, the last one final, no empty block),
+    and they are the frames an unpadded pipeline sends for the padded clip, cut to the stream's own."""
+    from morphostyle.model.infer.windows import FinishConfig, still_padded
+
+    clip = walk[:250]
+    pad = FinishConfig().still_pad
+    assert pad > 0  # the default pads
+    padded = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode=mode, **kw)
+    blocks, _ = run(st, padded, clip, [7] * 40)
+    assert all(len(b.frame_index) for b in blocks) and blocks[-1].final and not any(b.final for b in blocks[:-1])
+    assert np.array_equal(cat(blocks, "frame_index"), np.arange(len(clip)))
+    plain = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode=mode,
+                           finish=FinishConfig(still_pad=0), **kw)
+    long = still_padded(clip.astype(np.float64), pad).astype(np.float32)
+    ref, _ = run(st, plain, long, [7] * 60)
+    for name in ("positions", "rotations", "root"):
+        np.testing.assert_allclose(cat(blocks, name), cat(ref, name)[pad : pad + len(clip)], atol=1e-5)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import zmq
 
+from morphostyle.model.infer.windows import FinishConfig
 from morphostyle.protocol import messages as m
 from morphostyle.protocol.client import AsyncClient, Client, ClientError
 from morphostyle.protocol.codec import decode_pub, encode
@@ -120,7 +121,7 @@ def test_live_set_style_is_acknowledged_and_applied_from_the_next_chunk(st, walk
         c.close_stream("late")
         late = collect(list(c.frames("late")))
         eff = ack.effective_frame
-        assert eff == 164
+        assert eff == 164 - FinishConfig().still_pad  # window 1's first row, less the still lead the stream began with
         assert np.allclose(late["positions"][:eff], plain["positions"][:eff], atol=1e-4)
         assert np.abs(late["positions"][eff + 40 :] - plain["positions"][eff + 40 :]).max() > 1e-3
         c.close()
@@ -403,7 +404,8 @@ def test_serve_stops_cleanly_on_sigterm(walk, tmp_path):
         while (x := c.recv(2)) is not None:
             msgs.append(x)
         assert isinstance(msgs[-1], m.Closed) and msgs[-1].reason == "shutdown"
-        assert sum(len(x.frame_index) for x in msgs if isinstance(x, m.Frames)) >= 164  # computed frames were sent
+        # the computed frames were sent (window 0's 164 rows, less the still lead the stream began with)
+        assert sum(len(x.frame_index) for x in msgs if isinstance(x, m.Frames)) >= 164 - FinishConfig().still_pad
         c.close()
         logs = [json.loads(line) for line in proc.stderr.read().splitlines() if line.startswith("{")]
         assert {"worker_started", "stream_opened", "stream_closed", "worker_stopped"} <= {x["event"] for x in logs}
