@@ -217,6 +217,12 @@ class StreamPipeline:
                 if self.pad:  # the performer stood still before the first frame (not sent: ``lead``)
                     new = np.concatenate([np.repeat(new[:1], self.pad, axis=0), new])
                     self.lead = self.pad
+                    # windows that would emit padding only are not run: the first window run has the padding as
+                    # its context (a stream-mode stream at hop 2 would otherwise run 5 windows at its start, all
+                    # streams opened together in one burst, and every stream's first frames wait for it)
+                    k0 = self.lead // self.hop
+                    self.jobs_made = self.jobs_done = k0
+                    self.out_next = self.begun_next = k0 * self.hop
         self.n_src += window.num_frames
         if len(new):
             self._buf = np.concatenate([self._buf, new]) if len(self._buf) else np.array(new)

@@ -135,13 +135,13 @@ def test_live_windows_fill_a_batch_up_to_the_live_budget_and_chunk_windows_keep_
             for sid in sids:
                 c.open_stream(sid, fps=20.0, mode="stream", hop=2, lookahead=0)
             pad = FinishConfig().still_pad  # the still frames a positions stream begins with (not sent)
-            for sid in sids:  # with the pad, 24 rows: 12 hops a stream, 72 windows in all
-                c.send_window(sid, positions=walk[: 25 - pad])
-            sent = 6 * (12 - pad // 2)  # the hops that emit only padding send nothing
+            for sid in sids:  # 34 rows with the pad: 17 hops a stream, of which the first pad / 2 emit padding
+                c.send_window(sid, positions=walk[:25])  # only and are not run: 12 windows a stream, 72 in all
+            sent = 6 * (17 - pad // 2)
             n = 0
             while n < sent and (msg := c.recv(60)) is not None:
                 n += isinstance(msg, m.Frames)
-            assert n == sent and w.windows_run == 72
+            assert sent == 72 and n == sent and w.windows_run == 72
             assert (w.windows_run / w.batches >= 3) == many and (w.windows_run / w.batches < 2) == (not many), (
                 live_budget, w.batches)
             c.close()

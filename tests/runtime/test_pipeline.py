@@ -309,20 +309,31 @@ def test_the_last_frame_goes_out_even_when_every_row_already_did(st, walk):
                                           ("stream", {"hop": 10, "lookahead": 10})])
 def test_a_padded_stream_sends_its_own_frames_as_an_unpadded_stream_of_the_padded_clip_would(st, walk, mode, kw):
     """``still_pad``: the pipeline holds the first frame for ``pad`` frames before a positions stream and the last
-    for ``pad`` frames after it. It sends exactly the stream's frames (0..T-1, the last one final, no empty block),
-    and they are the frames an unpadded pipeline sends for the padded clip, cut to the stream's own."""
+    for ``pad`` frames after it. It sends exactly the stream's frames (0..T-1, the last one final, no empty block);
+    every window it runs sees what an unpadded pipeline's window over the padded clip sees, and windows that would
+    emit padding only are not run. In chunk mode (hop > pad: no window skipped) its frames are the unpadded
+    pipeline's frames of the padded clip, cut to the stream's own."""
     from morphostyle.model.infer.windows import FinishConfig, still_padded
 
     clip = walk[:250]
     pad = FinishConfig().still_pad
     assert pad > 0  # the default pads
     padded = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode=mode, **kw)
-    blocks, _ = run(st, padded, clip, [7] * 40)
+    blocks, jobs = run(st, padded, clip, [7] * 40)
     assert all(len(b.frame_index) for b in blocks) and blocks[-1].final and not any(b.final for b in blocks[:-1])
     assert np.array_equal(cat(blocks, "frame_index"), np.arange(len(clip)))
     plain = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode=mode,
                            finish=FinishConfig(still_pad=0), **kw)
     long = still_padded(clip.astype(np.float64), pad).astype(np.float32)
-    ref, _ = run(st, plain, long, [7] * 60)
-    for name in ("positions", "rotations", "root"):
-        np.testing.assert_allclose(cat(blocks, name), cat(ref, name)[pad : pad + len(clip)], atol=1e-5)
+    ref, ref_jobs = run(st, plain, long, [7] * 60)
+    by_index = {j.index: j for j in ref_jobs}
+    skipped = pad // padded.hop
+    assert jobs[0].index == skipped and jobs[0].emit_to > pad  # the first window run emits stream frames
+    for j in jobs:  # the same windows, over the same rows, with the same features (the padding as context)
+        r = by_index[j.index]
+        assert (j.start, j.stop, j.emit_from) == (r.start, r.stop, r.emit_from)
+        if j.start < j.stop and not j.final:
+            assert np.array_equal(j.feats, r.feats)
+    if skipped == 0:
+        for name in ("positions", "rotations", "root"):
+            np.testing.assert_allclose(cat(blocks, name), cat(ref, name)[pad : pad + len(clip)], atol=1e-5)
