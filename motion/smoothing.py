@@ -6,7 +6,9 @@ speed, ``fc = min_cutoff + beta * |dx/dt|``, the speed itself low-passed at ``d_
 smoothed hard (its jitter goes), a fast movement barely (it keeps its timing). Ours: speeds up to
 ``dead_speed`` count as still (``fc = min_cutoff + beta * max(|v| - dead_speed, 0)``), and the speeds may be
 given (the performer's joints', as the finishing does; used as they are, not low-passed) instead of estimated
-from the filtered signal. One filter keeps one mode: given speeds or its own, on every call.
+from the filtered signal, and with given speeds ``order`` low-passes run in cascade at each frame's cutoff (a
+second-order low-pass: frame-to-frame jitter falls by 40 dB a decade above the cutoff instead of 20). One filter
+keeps one mode: given speeds or its own, on every call.
 
 Conventions: positions (T, J, 3) in metres at ``fps`` frames per second; the speed that sets each joint's
 cutoff is that joint's 3-D speed (m/s), so the three coordinates of a joint share one cutoff. Frame-causal:
@@ -25,7 +27,7 @@ import numpy as np
 @dataclass(frozen=True)
 class SmoothConfig:
     # defaults: the finishing's stillness filter (driven by the performer's joint speeds), chosen on the validation
-    # split (docs/feet.md): 11 of 12 still takes' acceleration under 1.2x the input's, walks moved < 1 cm on average
+    # split (docs/feet.md): every still take's acceleration under 1.2x the input's, offline and streamed
     min_cutoff: float = 0.5  # Hz: the cutoff of a still joint (lower: smoother, and slower to follow a start)
     beta: float = 40.0  # Hz per (m/s): how fast the cutoff rises with the speed above ``dead_speed``
     d_cutoff: float = 2.0  # Hz: the cutoff of the joints' own speed estimate
@@ -33,7 +35,14 @@ class SmoothConfig:
     hold_s: float = 0.5  # s: half-life of a peak hold on given speeds (a joint that just moved still counts as
     # moving, so an output whose timing differs from the performer's is not smoothed where it still moves; 0: off)
     hold_joints: tuple[int, ...] | None = None  # the joints whose speeds are held (None: every joint)
+    order: int = 2  # low-pass stages in cascade, each with the frame's cutoff (given speeds only): with 2, jitter
+    # well above the cutoff falls twice as steeply (a live stream's frame-to-frame jitter on a still take: 2.5x the
+    # input's acceleration with 1 stage, 1.5x with 2), a moving joint's lag stays a fraction of a frame
     fps: float = 20.0  # frame rate of the positions
+
+    def __post_init__(self) -> None:
+        if self.order < 1:
+            raise ValueError(f"SmoothConfig.order {self.order} < 1: use 1 (one low-pass) or more stages")
 
 
 def _alpha(cutoff: np.ndarray | float, fps: float) -> np.ndarray | float:
@@ -50,6 +59,7 @@ class OneEuroFilter:
     x: np.ndarray | None = None  # (J, 3) the last filtered frame
     dx: np.ndarray | None = None  # (J, 3) the last filtered velocity (m/s)
     held: np.ndarray | None = None  # (J_held,) the held given speeds of ``hold_joints`` (``hold_s``)
+    stages: list | None = None  # (order - 1) x (J, 3) the cascade's later stages (``order``)
 
     def process(self, positions: np.ndarray, speed: np.ndarray | None = None) -> np.ndarray:
         """(T, J, 3) -> (T, J, 3) filtered. ``speed`` (T, J), m/s: the speeds that set each frame's cutoffs (e.g.
@@ -69,10 +79,15 @@ class OneEuroFilter:
                 self.held = None if h is None else h.copy()
             a = _alpha(cfg.min_cutoff + cfg.beta * np.maximum(v - cfg.dead_speed, 0.0), cfg.fps)[..., None]  # (T, J, 1)
             x = self.x
+            stages = self.stages if self.stages is not None else [None] * (cfg.order - 1)
             for t in range(len(out)):
                 x = out[t].copy() if x is None else x + a[t] * (out[t] - x)
-                out[t] = x
+                y = x
+                for i, z in enumerate(stages):  # the cascade: each stage low-passes the one before
+                    y = stages[i] = y.copy() if z is None else z + a[t] * (y - z)
+                out[t] = y
             self.x = x if x is None else x.copy()
+            self.stages = [None if z is None else z.copy() for z in stages]
             self.dx = None if x is None else np.zeros_like(x)  # (a filter keeps its mode: this is for a switch only)
             return out
         a_d = _alpha(cfg.d_cutoff, cfg.fps)

@@ -63,3 +63,31 @@ def test_hold_joints_holds_only_the_named_joints():
     p[24:, :, 0] = 0.2  # both output joints step at frame 24
     out = OneEuroFilter(SmoothConfig(hold_s=0.5, hold_joints=(0,))).process(p, speed)
     assert out[27, 0, 0] > 0.19 and out[27, 1, 0] < 0.12  # joint 0 held as moving, joint 1 smoothed as still
+
+
+def test_a_second_stage_takes_more_jitter_out_of_a_still_pose_and_keeps_a_movement_and_blocks_equal():
+    """``order`` 2: two low-passes in cascade at each frame's cutoff. Frame-to-frame jitter on a pose held still
+    falls much further than with one stage (its power is far above the still cutoff); a 1.5 Hz swing the performer
+    makes still passes without visible lag; block by block equals one call."""
+    from dataclasses import replace
+
+    import pytest
+
+    rng = np.random.default_rng(2)
+    t = np.arange(200) / 20.0
+    still = np.ones((200, 22, 3)) + rng.normal(0.0, 0.002, (200, 22, 3))
+    slow = np.full((200, 22), 0.02)
+    one = OneEuroFilter(replace(SmoothConfig(), order=1)).process(still, slow)
+    two_cfg = replace(SmoothConfig(), order=2)
+    two = OneEuroFilter(two_cfg).process(still, slow)
+    assert _accel(two[40:]) < 0.5 * _accel(one[40:])
+    f = OneEuroFilter(two_cfg)
+    assert np.array_equal(np.concatenate([f.process(still[a:b], slow[a:b]) for a, b in ((0, 3), (3, 77), (77, 200))]),
+                          two)
+    swing = np.zeros((200, 22, 3))
+    swing[..., 0] = 0.3 * np.sin(2 * np.pi * 1.5 * t)[:, None]
+    speed = np.abs(0.3 * 2 * np.pi * 1.5 * np.cos(2 * np.pi * 1.5 * t))[:, None].repeat(22, 1)
+    out = OneEuroFilter(two_cfg).process(swing, speed)
+    assert np.abs(out - swing).max() < 0.05 * 0.3 + 0.03
+    with pytest.raises(ValueError, match="order"):
+        SmoothConfig(order=0)
