@@ -28,7 +28,8 @@ import numpy as np
 class SmoothConfig:
     # defaults: the finishing's stillness filter (driven by the performer's joint speeds), chosen on the validation
     # split (docs/feet.md): every still take's acceleration under 1.2x the input's, offline and streamed
-    min_cutoff: float = 0.5  # Hz: the cutoff of a still joint (lower: smoother, and slower to follow a start)
+    min_cutoff: float = 1.0  # Hz: the cutoff of a still joint (lower: smoother, and slower to follow a start; with
+    # one stage it was 0.5 Hz: two stages at 1 Hz take out more jitter and less of a style's slow motion)
     beta: float = 40.0  # Hz per (m/s): how fast the cutoff rises with the speed above ``dead_speed``
     d_cutoff: float = 2.0  # Hz: the cutoff of the joints' own speed estimate
     dead_speed: float = 0.1  # m/s: speeds up to this count as still (the cutoff rises only with the speed above it)
