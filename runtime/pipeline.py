@@ -180,7 +180,7 @@ class StreamPipeline:
 
     @property
     def queue_depth(self) -> int:
-        return max(self.n_frames - self.out_next, 0)
+        return max(self.n_frames - max(self.out_next, self.lead), 0)  # (the still lead is no frame of the client's)
 
     def check(self, window: Window) -> None:
         """Everything that can be wrong with a window, before anything changes."""
@@ -223,6 +223,8 @@ class StreamPipeline:
                     k0 = self.lead // self.hop
                     self.jobs_made = self.jobs_done = k0
                     self.out_next = self.begun_next = k0 * self.hop
+                    if self.fade is not None and self.fade.start < self.lead:  # a change made before the first
+                        self.fade = Fade(self.fade.old, self.lead, self.fade.length)  # frame fades from it
         self.n_src += window.num_frames
         if len(new):
             self._buf = np.concatenate([self._buf, new]) if len(self._buf) else np.array(new)
@@ -253,6 +255,8 @@ class StreamPipeline:
     def flush(self, now: float) -> list[Job]:
         """The last job (rows cut to what arrived, window aligned to the end, ``final``); none if no
         row is left to send."""
+        if self.flushed:  # flushed already: its last job is out
+            return []
         self.flushed = True
         if self.lead and self.last_real is None and len(self._buf):
             return self._flush_padded(now)
@@ -292,8 +296,8 @@ class StreamPipeline:
         if alpha is not None:
             new = replace(new, alpha=float(alpha))
         effective = self.plan.span(self.jobs_made).emit_from
-        if crossfade > 0:
-            self.fade = Fade(self.params, effective, int(crossfade))
+        if crossfade > 0:  # (a fade that would begin on the still lead begins at the stream's first frame)
+            self.fade = Fade(self.params, max(effective, self.lead), int(crossfade))
         self.params = new
         return max(effective - self.lead, 0)  # the stream's own frame index
 

@@ -334,6 +334,13 @@ def test_a_padded_stream_sends_its_own_frames_as_an_unpadded_stream_of_the_padde
         assert (j.start, j.stop, j.emit_from) == (r.start, r.stop, r.emit_from)
         if j.start < j.stop and not j.final:
             assert np.array_equal(j.feats, r.feats)
+    assert padded.flush(0.0) == []  # a second flush plans nothing
+    early = StreamPipeline("s", SourceConverter(Source(kind="canonical")), 20.0, _params(st), mode=mode, **kw)
+    assert early.change(style=StyleBank(st).resolve(Style(kind="preset", name="elderly")), crossfade=32) == 0
+    w = Window(stream="s", first_frame=0, positions=clip[:3])
+    early.check(w)
+    early.feed(w, 0.0)
+    assert early.fade is not None and early.fade.start == early.lead  # the fade begins at the stream's first frame
     if skipped == 0:
         for name in ("positions", "rotations", "root"):
             np.testing.assert_allclose(cat(blocks, name), cat(ref, name)[pad : pad + len(clip)], atol=1e-5)
