@@ -191,7 +191,6 @@ class FootLocker:
         self.locks = [_Lock() for _ in range(4)]
         self.drop = 0.0  # how far the body is lowered now so that the legs reach their locked feet
         self.last_toes: np.ndarray | None = None  # (2, 3) the toes' goals in the previous frame (their speed)
-        self.last_free_toes: np.ndarray | None = None  # (2, 3) the model's toes in the previous frame
         self.last_free: list[tuple | None] = [None] * 4  # each foot joint's free position in the previous frame
         self.last_goals: list[tuple | None] = [None] * 4  # each foot joint's goal in the previous frame
 
@@ -204,22 +203,22 @@ class FootLocker:
         if n == 0:
             return out
         bones = np.broadcast_to(self.bones if lengths is None else lengths, (n, len(self.bones)))  # (T, 22)
+        lf = self.last_free  # (the previous block's last free toes, copied before _plan moves them on)
+        prev_toes = None if lf[1] is None else np.array([lf[1], lf[3]], np.float64)  # (2, 3)
         goals, locked, drops = self._plan(out, np.asarray(contacts, np.float64), bones)
-        self._reach(out, goals, locked, drops, bones)
+        self._reach(out, goals, locked, drops, bones, prev_toes)
         return out
 
     def contact_state(self) -> list[bool]:
         """Whether each of the four foot joints is locked now (for tests and the root tracker)."""
         return [lk.active for lk in self.locks]
 
-    def _update_lock(self, k: int, on: bool, free: tuple, pinned: tuple) -> None:
+    def _update_lock(self, k: int, on: bool, free: tuple, pinned: tuple, speed: float | None) -> None:
         lk, cfg = self.locks[k], self.cfg
         if on and lk.target is not None and math.hypot(free[0] - lk.target[0], free[2] - lk.target[2]) > cfg.max_drift:
             on = False  # the model walked away from the lock: let go rather than stretch the leg
             self.gates[k].on = False
-        last, self.last_free[k] = self.last_free[k], free
-        if on and not lk.active and cfg.onset_speed > 0 and last is not None and \
-                math.hypot(free[0] - last[0], free[2] - last[2]) * cfg.fps > cfg.onset_speed:
+        if on and not lk.active and cfg.onset_speed > 0 and speed is not None and speed > cfg.onset_speed:
             on = False  # in contact but still moving fast: the lock starts on a later, slower frame
         if on and not lk.active:  # a new contact: hold it where it begins, on the floor
             lk.target, lk.active = pinned, True
@@ -264,8 +263,10 @@ class FootLocker:
                 drop = min(a[1], tt[1]) - cfg.floor
                 for k, free in enumerate((a, tt)):
                     c_k, last = ct[2 * side + k], self.last_free[2 * side + k]
-                    if cfg.kin_speed > 0 and last is not None and drop <= cfg.kin_height and \
-                            math.hypot(free[0] - last[0], free[2] - last[2]) * cfg.fps <= cfg.kin_speed:
+                    self.last_free[2 * side + k] = free
+                    # the joint's free horizontal speed (m/s; None on the first frame)
+                    speed = None if last is None else math.hypot(free[0] - last[0], free[2] - last[2]) * cfg.fps
+                    if cfg.kin_speed > 0 and speed is not None and drop <= cfg.kin_height and speed <= cfg.kin_speed:
                         c_k = 1.0  # the foot is low and this joint slow: in contact whatever the contact value says
                     on = self.gates[2 * side + k].step(c_k)
                     held, shown = self.locks[2 * side + 1 - k], self.last_goals[2 * side + k]
@@ -275,7 +276,7 @@ class FootLocker:
                         pinned = shown
                     else:
                         pinned = (free[0], free[1] - drop, free[2])
-                    self._update_lock(2 * side + k, on, free, pinned)
+                    self._update_lock(2 * side + k, on, free, pinned, speed)
                 la, lt = self.locks[2 * side], self.locks[2 * side + 1]
                 if la.target is None:
                     ag = (a[0], a[1], a[2])
@@ -320,8 +321,9 @@ class FootLocker:
         return np.linalg.norm(step, axis=-1) * self.cfg.fps
 
     def _reach(self, p: np.ndarray, goals: np.ndarray, locked: np.ndarray, drops: np.ndarray,
-               bones: np.ndarray) -> None:
-        """Every frame at once: the body lowered, the floor, the legs' IK to their goals; p (T, 22, 3) in place."""
+               bones: np.ndarray, prev_toes: np.ndarray | None) -> None:
+        """Every frame at once: the body lowered, the floor, the legs' IK to their goals; p (T, 22, 3) in place.
+        ``prev_toes`` (2, 3): the model's toes in the frame before the block (None: the first block)."""
         floor, cfg = self.cfg.floor, self.cfg
         goal_toes = goals[:, :, 1]  # (T, 2, 3) where each toe goes (locks blended in), before any lift
         lift = np.zeros((len(p), 2))  # (T, 2) the clearance each foot keeps
@@ -330,10 +332,9 @@ class FootLocker:
             speed = self._speed(goal_toes, self.last_toes)  # (T, 2) m/s
             if cfg.peel > 0:  # a releasing foot held in place while the model's foot swings away: it lifts
                 releasing = (locked > 0.0) & (locked < 1.0)  # (T, 2)
-                speed = np.where(releasing, np.maximum(speed, self._speed(free_toes, self.last_free_toes)), speed)
+                speed = np.where(releasing, np.maximum(speed, self._speed(free_toes, prev_toes)), speed)
             lift = cfg.clearance * np.minimum(speed / cfg.clearance_speed, 1.0) * (locked < 1.0)  # not while held
         self.last_toes = goal_toes[-1].copy()
-        self.last_free_toes = free_toes[-1].copy()
         p[:, :, 1] -= drops[:, None]
         for side in (0, 1):
             hip, knee, ankle, toe = HIPS[side], KNEES[side], ANKLES[side], TOES[side]

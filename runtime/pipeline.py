@@ -215,7 +215,7 @@ class StreamPipeline:
                 self.frame0 = W.performer_frame(np.asarray(new[0], np.float64), self.params.body.skeleton,
                                                 self.finisher.cfg.root_scale)
                 if self.pad:  # the performer stood still before the first frame (not sent: ``lead``)
-                    new = np.concatenate([np.repeat(new[:1], self.pad, axis=0), new])
+                    new = W.still_padded(new, self.pad, tail=False)
                     self.lead = self.pad
                     # windows that would emit padding only are not run: the first window run has the padding as
                     # its context (a stream-mode stream at hop 2 would otherwise run 5 windows at its start, all
@@ -244,11 +244,16 @@ class StreamPipeline:
         self.jobs_made += 1
         return job
 
-    def _plan(self, now: float) -> list[Job]:
+    def _plan(self, now: float, last: int | None = None) -> list[Job]:
+        """The full windows the rows allow; with ``last`` (a frame index), up to the one that emits that frame,
+        which is then ``final``."""
         jobs = []
         while True:
             span = self.plan.span(self.jobs_made)
             if self.rows < span.stop:
+                return jobs
+            if last is not None and span.emit_to > last:
+                jobs.append(self._make(W.Span(span.start, span.stop, span.emit_from, span.emit_to, True), now))
                 return jobs
             jobs.append(self._make(span, now))
 
@@ -269,18 +274,11 @@ class StreamPipeline:
         """``flush`` of a padded stream: the last frame held for ``pad`` more frames, then the windows up to the
         one that emits the stream's last frame, which is ``final`` (those after it would emit padding only)."""
         self.last_real = self.n_frames - 1
-        self._buf = np.concatenate([self._buf, np.repeat(self._buf[-1:], self.pad, axis=0)])
+        self._buf = W.still_padded(self._buf, self.pad, head=False)
         self.n_frames += self.pad
-        jobs = []
-        while True:
-            span = self.plan.span(self.jobs_made)
-            if self.rows < span.stop:
-                break
-            if span.emit_to > self.last_real:  # this window emits the last frame: the stream ends with it
-                jobs.append(self._make(W.Span(span.start, span.stop, span.emit_from, span.emit_to, True), now))
-                return jobs
-            jobs.append(self._make(span, now))
-        jobs.append(self._make(self.plan.final_span(self.jobs_made, self.rows), now))
+        jobs = self._plan(now, last=self.last_real)
+        if not jobs or not jobs[-1].final:  # no full window reaches the last frame: one aligned to the end does
+            jobs.append(self._make(self.plan.final_span(self.jobs_made, self.rows), now))
         return jobs
 
     # ------------------------------------------------------------------------------ changes
@@ -380,13 +378,11 @@ class StreamPipeline:
     def _block(self, done: W.Finished, job: Job) -> Block:
         """Finished frames -> the job's ``Block``: output frame indices and the source frames they answer."""
         n = len(done.positions)
-        idx = np.arange(self.out_next, self.out_next + n, dtype=np.int64)  # internal (the lead counted)
+        first = self.out_next  # internal index of the block's first frame (the lead counted)
         self.out_next += n
-        keep = idx >= self.lead
-        if self.last_real is not None:
-            keep &= idx <= self.last_real
-        sel = np.flatnonzero(keep)  # the stream's own frames, padding cut
-        idx = idx[sel] - self.lead
+        end = first + n if self.last_real is None else min(first + n, self.last_real + 1)
+        sel = slice(max(self.lead - first, 0), max(end - first, 0))  # the stream's own frames, padding cut
+        idx = np.arange(first, first + n, dtype=np.int64)[sel] - self.lead
         src = idx if self.input_kind == "features" else self.resampler.source_frame(idx)
         if self.input_kind == "features":
             src = np.minimum(src, max(self.n_src - 1, 0))

@@ -428,7 +428,7 @@ class Stylizer:
         content = self.checked_positions(content)
         pad = self.config.finish.still_pad
         padded = W.still_padded(content, pad)  # (pad + T + pad, 22, 3): still frames around the clip, cut below
-        feats = self.features_of(padded)  # (T + 2 pad - 1, 263)
+        feats = F.extract_features(padded).astype(np.float32)  # (T + 2 pad - 1, 263) (content checked above)
         spans = self.plan.clip_spans(len(feats))
         frame = W.performer_frame(content[0], b.skeleton, self.config.finish.root_scale)
         reference = W.reference_root(padded[:, 0], frame)  # (T + 2 pad, 3) the input's root path

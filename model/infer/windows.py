@@ -288,12 +288,14 @@ class PerformerFrame:
     scale: float  # horizontal scale of the path: the avatar's leg length / the performer's (or 1)
 
 
-def still_padded(content: np.ndarray, pad: int) -> np.ndarray:
-    """(T, 22, 3) positions -> (pad + T + pad, 22, 3): the first and the last frame held for ``pad`` frames
-    (``FinishConfig.still_pad``; the offline path pads a clip so, a stream's pipeline pads the same way)."""
+def still_padded(content: np.ndarray, pad: int, head: bool = True, tail: bool = True) -> np.ndarray:
+    """(T, 22, 3) positions -> (pad + T + pad, 22, 3): the first frame held for ``pad`` frames before the clip
+    (``head``) and the last after it (``tail``) (``FinishConfig.still_pad``; the offline path pads a clip so, a
+    stream's pipeline pads its first frames and, at its flush, its buffer's end with the same function)."""
     if pad <= 0 or len(content) == 0:
         return content
-    return np.concatenate([np.repeat(content[:1], pad, axis=0), content, np.repeat(content[-1:], pad, axis=0)])
+    parts = [np.repeat(content[:1], pad, axis=0)] if head else []
+    return np.concatenate([*parts, content, *([np.repeat(content[-1:], pad, axis=0)] if tail else [])])
 
 
 def leg_length(pose: np.ndarray) -> float:
