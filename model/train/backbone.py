@@ -17,13 +17,17 @@ codebook perplexity and the fraction of the FSQ codes (prod(levels)) used.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from morphostyle.errors import ConfigError
+from morphostyle.model.checkpoint import load_checkpoint
 from morphostyle.model.config import ModelConfig, get_config
 from morphostyle.model.nets.backbone import Backbone
 from morphostyle.model.seeding import seeded
@@ -147,11 +151,20 @@ def train_backbone(s: TrainSettings, resume: bool = False, model_config: ModelCo
     start = 0
     state = run.load_state({"backbone": model}, {"backbone": opt}) if resume else None
     start = int(state["step"]) if state else 0
+    init = None
+    if s.init:  # a warm restart: the weights (and normalisation) of a finished run, a fresh optimiser and schedule
+        if s.stage != "backbone":
+            raise ConfigError("--init applies to the backbone stage only")
+        ck = load_checkpoint(s.init, Backbone(cfg.backbone), "backbone", cfg)  # checked before anything is changed
+        init = {"path": str(s.init), "sha256": hashlib.sha256(Path(s.init).read_bytes()).hexdigest()[:12]}
+        if state is None:  # a resumed warm restart continues from its own state
+            model.load_state_dict(ck.state, strict=True)
     if state is None and run.main:
         run.log_path.unlink(missing_ok=True)
     forward = dist.wrap(model, model.forward, device)  # the model itself alone, DDP-wrapped under torchrun
     run.log({"step": start, "event": "start", "steps": steps, "optim": {"lr": ocfg.lr, "batch": ocfg.batch_size,
              "warmup": ocfg.warmup_steps}, "device": str(device), "train_clips": len(train.clips),
+             **({"init": init} if init else {}),
              **({"world_size": dist.world} if dist.active else {})})
     amp = device.type == "cuda" and ocfg.amp
     bar = tqdm(total=steps, initial=start, desc="backbone", unit="step", disable=not (s.progress and dist.main))
@@ -189,6 +202,7 @@ def train_backbone(s: TrainSettings, resume: bool = False, model_config: ModelCo
     if not metrics and dist.main:
         metrics = evaluate_backbone(model, val, device, all_bodies=False, max_windows=256)
     run.save_final("backbone", model, {"val": metrics}, {"steps": steps, "window": s.window,
-                                                          "optim": {"lr": ocfg.lr, "batch": ocfg.batch_size}})
+                                                          "optim": {"lr": ocfg.lr, "batch": ocfg.batch_size},
+                                                          **({"init": init} if init else {})})
     run.log({"step": steps, "event": "done", "seconds": round(run.elapsed(), 1)})
     return metrics

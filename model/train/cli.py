@@ -90,6 +90,9 @@ def register(sub) -> None:
     p.add_argument("--snapshot-every", dest="snapshot_every", type=int,
                    help="style stage: keep the style branch and presets every N steps in <run>/snapshots/<step>/ "
                         "(learning curves: morphostyle eval --parts sra --split val --weights <run>/snapshots/<step>)")
+    p.add_argument("--init", metavar="CHECKPOINT",
+                   help="backbone stage: start from this backbone.safetensors (same configuration) with a fresh "
+                        "optimiser and schedule: a warm restart of a finished run")
     p.add_argument("--jobs", type=int, default=2, help="pairs: worker processes")
     p.add_argument("--exclude-dataset", dest="exclude_dataset", metavar="DATASET",
                    help="leave-dataset-out: train without any clip of this dataset (bandai-1, bandai-2, cmu)")

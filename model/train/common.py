@@ -75,6 +75,7 @@ class TrainSettings:
     snapshot_every: int = 0  # style stage: keep style + presets every N steps in <run>/snapshots/<step>/ (0 = none)
     stop_after: int = 0  # stop (after saving the resume state) once this many steps are done; 0 = run to the end
     exclude_dataset: str = ""  # leave-dataset-out: the stage sees no clip of this dataset (e.g. "bandai-1")
+    init: str = ""  # backbone stage: start from this checkpoint's weights (warm restart: new optimiser, schedule)
     kinds: str = ""  # aux stage: comma-separated models to train (default all four), e.g. "style_classifier_b"
     progress: bool = True
 

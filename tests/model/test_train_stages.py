@@ -69,6 +69,36 @@ def aux_run(tiny_data):
     return s.run_dir, metrics
 
 
+def test_backbone_warm_restart_starts_from_the_given_weights(tiny_data, backbone_run):
+    """--init: the new run starts from the finished run's weights (one step at a negligible rate stays on them, a
+    fresh model does not), a cut warm restart resumes bit-exactly, the checkpoint names its source, and a
+    checkpoint of another configuration is refused before anything is written."""
+    from morphostyle.errors import ConfigError
+    from morphostyle.model.train.backbone import train_backbone
+
+    src = backbone_run / "backbone.safetensors"
+    base = state(src)
+    dist = lambda a: sum(float((a[k].float() - base[k].float()).abs().sum()) for k in base)  # noqa: E731
+    probe = settings(tiny_data, "backbone", "probe", steps=4, lr=1e-9, init=str(src))  # one step that barely moves
+    train_backbone(replace(probe, stop_after=1), model_config=TINY)
+    fresh = settings(tiny_data, "backbone", "fresh", steps=4, lr=1e-9)
+    train_backbone(replace(fresh, stop_after=1), model_config=TINY)
+    assert dist(state(probe.run_dir / "last" / "backbone.safetensors")) < 1e-3
+    assert dist(state(fresh.run_dir / "last" / "backbone.safetensors")) > 1.0
+    warm = settings(tiny_data, "backbone", "warm", steps=4, init=str(src))
+    train_backbone(replace(warm, stop_after=2), model_config=TINY)
+    train_backbone(replace(warm, stop_after=0), resume=True, model_config=TINY)  # a cut warm restart resumes
+    once = settings(tiny_data, "backbone", "once", steps=4, init=str(src))
+    train_backbone(once, model_config=TINY)
+    assert same(state(warm.run_dir / "backbone.safetensors"), state(once.run_dir / "backbone.safetensors"))
+    assert not same(state(warm.run_dir / "backbone.safetensors"), base)
+    ck = read_checkpoint(warm.run_dir / "backbone.safetensors")
+    assert ck.extra["init"]["path"] == str(src) and len(ck.extra["init"]["sha256"]) == 12
+    with pytest.raises(ConfigError):
+        train_backbone(settings(tiny_data, "backbone", "bad", init=str(src)), model_config=get_config("small"))
+    assert not (tiny_data / "bad" / "backbone.safetensors").exists()
+
+
 def test_aux_models_train_and_report(aux_run):
     run_dir, metrics = aux_run
     for kind in ("alignment", "style_classifier_a", "style_classifier_b", "content_classifier"):
