@@ -283,16 +283,19 @@ def tradeoff(st, report: BenchReport, cfg: BenchConfig) -> None:
 
 
 def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0,
-              delay_s: float | None = None) -> dict[int, float]:
-    """When a paced client (``protocol/playout.py`` at ``rate``, its initial delay ``delay_s`` or the default)
-    plays each output frame, given the times its frames messages arrived: the arrivals are replayed through a
-    ``Playout`` on their own clock, sampled every 1 / rate s; frame f is played at the first sample that
-    reaches it."""
+              delay_s: float | None = None, extrapolate_s: float = 0.0,
+              shown: list[np.ndarray] | None = None) -> dict[int, float]:
+    """When a paced client (``protocol/playout.py`` at ``rate``, its initial delay ``delay_s`` or the default,
+    predicting up to ``extrapolate_s`` past the newest frame) plays each output frame, given the times its frames
+    messages arrived: the arrivals are replayed through a ``Playout`` on their own clock, sampled every 1 / rate
+    s; frame f is played at the first sample that reaches it from frames that were there (a prediction standing
+    in for a frame does not count as playing it). ``shown``: gets every sample's positions ((22, 3), metres)."""
     from morphostyle.protocol.playout import Playout, PlayoutConfig
 
     if not arrivals:
         return {}
-    pl = Playout(PlayoutConfig(rate=rate) if delay_s is None else PlayoutConfig(rate=rate, delay_s=delay_s))
+    kw = {} if delay_s is None else {"delay_s": delay_s}
+    pl = Playout(PlayoutConfig(rate=rate, extrapolate_s=extrapolate_s, **kw))
     out: dict[int, float] = {}
     t, k, nxt = arrivals[0][0], 0, 0
     last = int(arrivals[-1][1].frame_index[-1])
@@ -303,11 +306,22 @@ def played_at(arrivals: list[tuple[float, m.Frames]], rate: float = 60.0,
             k += 1
         pose = pl.sample(t)
         if pose is not None:
-            while nxt <= pose.frame + 1e-9 and nxt <= last:
+            while nxt <= min(pose.frame, pose.newest) + 1e-9 and nxt <= last:
                 out[nxt] = t
                 nxt += 1
+            if shown is not None:
+                shown.append(pose.positions)
         t += 1.0 / rate
     return out
+
+
+def shown_jitter(shown: list[np.ndarray]) -> float:
+    """Mean acceleration of what a paced client showed, root-relative (mm per sample^2): its smoothness."""
+    if len(shown) < 3:
+        return float("nan")
+    p = np.asarray(shown)  # (S, 22, 3)
+    p = p - p[:, :1]
+    return float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean() * 1e3)
 
 
 # A frames message's socket latency, in parts (its ``timings``): waiting = from its last input's arrival to its
@@ -344,6 +358,7 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
     res = {}
     extra = {} if stream_window is None else {"stream_window": stream_window}
     extra_allin: dict[float, list[float]] = {}
+    extrapolated: tuple[list[float], float, float] | None = None  # (all-in s, jitter plain, jitter predicting)
     naive = naive and endpoint is None
     for name, batch, cache in (("ours", 32, True), ("naive", 1, False))[: 2 if naive else 1]:
         w = None if endpoint else Worker(st, WorkerConfig(bind="tcp://127.0.0.1:0", pub=None, max_batch=batch,
@@ -404,10 +419,14 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
         mono_off = time.time() - time.monotonic()
 
         def all_in(delay_s: float | None, got=got, arrivals=arrivals, sends=sends, mono_off=mono_off,
-                   waits: list[float] | None = None) -> list[float]:
+                   waits: list[float] | None = None, extrapolate_s: float = 0.0,
+                   jit: list[float] | None = None) -> list[float]:
             out = []
             for sid in got:
-                play = played_at(arrivals[sid], delay_s=delay_s)
+                shown: list[np.ndarray] = []
+                play = played_at(arrivals[sid], delay_s=delay_s, extrapolate_s=extrapolate_s, shown=shown)
+                if jit is not None:
+                    jit.append(shown_jitter(shown))
                 for (t_arr, f) in arrivals[sid]:
                     for fi, src in zip(f.frame_index, f.source_frame, strict=True):
                         if int(fi) in play and int(src) // window < len(sends[sid]):
@@ -417,9 +436,14 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
             return out
 
         buffer_waits: list[float] = []  # per frame: from its message's arrival to its play-out
-        allin = all_in(None, waits=buffer_waits)
+        jit_plain: list[float] = []
+        allin = all_in(None, waits=buffer_waits, jit=jit_plain)
         if name == "ours":
             extra_allin = {d: all_in(d) for d in playout_delays}
+            if mode == "stream":  # the same arrivals played by a client that predicts one frame period ahead
+                jit_ex: list[float] = []
+                ex_allin = all_in(None, extrapolate_s=1.0 / 20, jit=jit_ex)
+                extrapolated = (ex_allin, float(np.nanmean(jit_plain)), float(np.nanmean(jit_ex)))
         c.close()
         if w is not None:
             w.stop()
@@ -456,8 +480,16 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
             report.add(f"all-in latency p50 / p99 with the paced client's initial delay {d * 1e3:g} ms, {what}",
                        float(np.percentile(vals, 50) * 1e3), None, "ms",
                        f"p99 {np.percentile(vals, 99) * 1e3:.0f} ms, from the same arrivals")
+    ex = {}
+    if extrapolated and extrapolated[0]:
+        vals, j0, j1 = extrapolated
+        e50, e99 = float(np.percentile(vals, 50) * 1e3), float(np.percentile(vals, 99) * 1e3)
+        report.add(f"all-in latency p50 / p99 by a client predicting 50 ms past the newest frame, {what}", e50, None,
+                   "ms", f"p99 {e99:.0f} ms, from the same arrivals; what it shows jitters {j1:.2f} mm/sample^2 "
+                         f"(interpolating only: {j0:.2f})")
+        ex = {"allin_extrapolating_ms": (e50, e99), "shown_jitter_mm": (j0, j1)}
     return {"socket_p50_ms": o50 * 1e3, "socket_p99_ms": o99 * 1e3, "allin_p50_ms": a50 * 1e3,
-            "allin_p99_ms": a99 * 1e3, "intact": bool(ok),
+            "allin_p99_ms": a99 * 1e3, "intact": bool(ok), **ex,
             "allin_by_delay_ms": {d * 1e3: (float(np.percentile(v, 50) * 1e3), float(np.percentile(v, 99) * 1e3))
                                   for d, v in extra_allin.items() if v},
             "parts_ms": parts_ms}

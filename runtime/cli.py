@@ -142,9 +142,11 @@ def cmd_vmc(args: argparse.Namespace) -> int:
     if not (args.rate == 0 or 1 <= args.rate <= 1000):
         raise ConfigError(f"--rate {args.rate} is out of range", "give 1 to 1000 bundles per second, or 0 (unpaced)")
     try:
-        playout = PlayoutConfig(rate=args.rate or 60.0, delay_s=args.delay, max_delay_s=max(args.delay, 1.5))
+        playout = PlayoutConfig(rate=args.rate or 60.0, delay_s=args.delay, max_delay_s=max(args.delay, 1.5),
+                                extrapolate_s=args.extrapolate_ms / 1000.0)
     except ValueError:
-        raise ConfigError(f"--delay {args.delay} is out of range", "give 0 to 60 seconds") from None
+        raise ConfigError(f"--delay {args.delay} or --extrapolate-ms {args.extrapolate_ms} is out of range",
+                          "give --delay 0 to 60 seconds and --extrapolate-ms 0 to 250") from None
     bridge = VmcBridge(args.pub, host or "127.0.0.1", int(port), stream=args.stream, names=args.names,
                        rate=args.rate, playout=playout)
     print(json.dumps({"event": "bridging", "pub": args.pub, "osc": args.osc, "stream": args.stream,
@@ -269,6 +271,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="bundles per second per stream, paced and interpolated (0: one per frame as it comes)")
     p.add_argument("--delay", type=float, default=0.1,
                    help="seconds the jitter buffer waits before the first frame plays (it learns more if needed)")
+    p.add_argument("--extrapolate-ms", dest="extrapolate_ms", type=float, default=0.0,
+                   help="predict up to this far past the newest frame (0-250 ms; 50 = one frame period plays each "
+                        "message as it arrives: 50 ms less latency, a small faded correction when it was wrong)")
     p.set_defaults(func=cmd_vmc)
 
     p = sub.add_parser("record", help="proxy clients to a worker and write every message to a session file")

@@ -75,12 +75,18 @@ def main(argv: list[str] | None = None) -> int:
                "algorithmic_ms": (hop + look) * 50, "intact": got["intact"],
                "playout_delays": {f"{d:g} ms": f"p50 {p50:.0f} ms, p99 {p99:.0f} ms"
                                   for d, (p50, p99) in got["allin_by_delay_ms"].items()},
-               "parts_ms": {k: [round(p50, 1), round(p99, 1)] for k, (p50, p99) in got["parts_ms"].items()}}
+               "parts_ms": {k: [round(p50, 1), round(p99, 1)] for k, (p50, p99) in got["parts_ms"].items()},
+               "allin_extrapolating_ms": [round(x, 1) for x in got.get("allin_extrapolating_ms", ())],
+               "shown_jitter_mm": [round(x, 2) for x in got.get("shown_jitter_mm", ())]}
         intact = row["intact"]
         rows.append(row)
         print(f"| {hop} / {look} | {win} | {row['socket_p50_ms']:.0f} / {row['socket_p99_ms']:.0f} ms | "
               f"{row['allin_p50_ms']:.0f} / {row['allin_p99_ms']:.0f} ms | {row['algorithmic_ms']} ms | {intact} |"
               + "".join(f" initial delay {k}: {v} |" for k, v in row["playout_delays"].items()), flush=True)
+        if row["allin_extrapolating_ms"]:
+            (e50, e99), (j0, j1) = row["allin_extrapolating_ms"], row["shown_jitter_mm"]
+            print(f"    a client predicting 50 ms ahead (same arrivals): all-in {e50:.0f} / {e99:.0f} ms; what it "
+                  f"shows jitters {j1:.2f} mm/sample^2 (interpolating: {j0:.2f})", flush=True)
         print("    socket latency in parts, p50 / p99: " + ", ".join(
             f"{k} {a:.0f} / {b:.0f} ms" for k, (a, b) in row["parts_ms"].items()), flush=True)
     if args.json:

@@ -135,3 +135,71 @@ def test_the_steady_state_buffer_is_the_recent_jitter_one_frame_and_the_margin()
     assert max(late) <= 1 / 20 + cfg.margin_s + 0.02 + 0.005  # plus the jitter, not the initial 0.1 s
     with pytest.raises(ValueError, match="margin_s"):
         PlayoutConfig(margin_s=-0.01)
+
+
+def run_clock(cfg: PlayoutConfig, arrivals, until: float):
+    """Sample ``cfg``'s playout at its rate over ``arrivals`` up to ``until``: (times, poses, playout)."""
+    p = Playout(cfg)
+    out, t, a = [], 0.0, 0
+    while t < until:
+        while a < len(arrivals) and arrivals[a][0] <= t:
+            p.push(arrivals[a][1], arrivals[a][0])
+            a += 1
+        pose = p.sample(t)
+        if pose is not None:
+            out.append((t, pose))
+        t += 1 / cfg.rate
+    return out, p
+
+
+def first_played(out) -> dict[int, float]:
+    """Frame -> the first sample whose pose reached it from frames that were there (not a prediction)."""
+    played, nxt = {}, 0
+    for t, pose in out:
+        while nxt <= min(pose.frame, pose.newest) + 1e-9:
+            played[nxt] = t
+            nxt += 1
+    return played
+
+
+def test_extrapolation_plays_each_message_one_frame_period_sooner_and_predicts_steady_motion_exactly():
+    """Hop-2 bursts every 0.1 s with 20 ms of jitter: with extrapolate_s one frame period the buffer settles at
+    the margin instead of a frame period plus the margin, so every frame plays about 50 ms sooner; the body moves
+    at a constant velocity and turn rate, so the predictions are the real poses (nothing to correct)."""
+    rng = np.random.default_rng(1)
+    arrivals = [(0.1 * k + 0.07 + rng.uniform(0, 0.02), frames(2 * k, 2)) for k in range(200)]  # 20 s
+    plain, p0 = run_clock(PlayoutConfig(rate=60.0), arrivals, 20.0)
+    ahead, p1 = run_clock(PlayoutConfig(rate=60.0, extrapolate_s=0.05), arrivals, 20.0)
+    a, b = first_played(plain), first_played(ahead)
+    late = [f for f in a if f in b and a[f] > 14.0]
+    saved = np.array([a[f] - b[f] for f in late])
+    assert abs(np.median(saved) - 0.05) < 1 / 60 + 1e-9
+    assert p1.underruns == 0 and p0.underruns == 0
+    assert any(pose.predicted for _, pose in ahead)
+    assert p1.correction < 1e-5  # constant motion: the prediction was right
+    for _, pose in ahead:  # predicted poses are the steady walk's own
+        want = frames(0, 400).positions[0, :, :].astype(np.float64) + [0, 0, pose.frame / 20.0]
+        np.testing.assert_allclose(pose.positions, want, atol=1e-5)
+    fr = np.array([pose.frame for _, pose in ahead])
+    assert np.all(np.diff(fr) >= 0)  # never back in time
+
+
+def test_a_wrong_prediction_is_faded_out_not_jumped():
+    """The body stops dead: the predictions overshoot, and when the real frames come the pose eases back over
+    blend_s instead of jumping there in one sample (blend_s 0 jumps)."""
+    def stop_at(msg: m.Frames, at: int) -> m.Frames:
+        pos = msg.positions.copy()
+        pos[:, :, 2] = np.minimum(pos[:, :, 2], at / 20.0)
+        return m.Frames(**{**msg.__dict__, "positions": pos, "root": pos[:, 0].copy()})
+
+    arrivals = [(0.1 * k + 0.07, stop_at(frames(2 * k, 2), 141)) for k in range(90)]  # stops at 7 s, after catch-up
+    steps = {}
+    for blend in (0.0, 0.05):
+        out, p = run_clock(PlayoutConfig(rate=60.0, extrapolate_s=0.05, blend_s=blend), arrivals, 9.0)
+        z = np.array([pose.positions[0, 2] for _, pose in out])
+        steps[blend] = max(-np.diff(z).min(), 0.0)  # the largest step backwards
+        assert p.correction > 0.01  # it did overshoot
+    assert steps[0.0] > 0.01  # the jump back, in one sample
+    assert steps[0.05] < steps[0.0] / 2  # faded out over three samples
+    with pytest.raises(ValueError, match="extrapolate_s"):
+        PlayoutConfig(extrapolate_s=0.5)

@@ -228,3 +228,12 @@ def test_bench_vmc_row_puts_the_paced_bridge_beside_the_naive_one(st):
     assert worst["unit"] == "ms" and worst["ours"] > 0 and worst["naive"] > 0
     assert worst["ours"] < worst["naive"]  # hop bursts (a gap per hop) against a steady 60 Hz
     assert "VMC: 99th-percentile gap between bundles" in rows
+
+
+def test_vmc_command_refuses_bad_pacing_options_with_a_clear_error(capsys):
+    from morphostyle.cli import main
+
+    for bad in (["--extrapolate-ms", "400"], ["--delay", "-1"], ["--osc", "127.0.0.1:0"]):
+        assert main(["vmc", *bad, "--duration", "0.1"]) == 1
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and ("out of range" in err or "no valid port" in err)
