@@ -170,11 +170,6 @@ def knee_above_floor(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, floor
     return np.where(below, c + r * (a_new * m + b_new * v), knee)
 
 
-def _unit3(x: float, y: float, z: float, eps: float = 1e-9) -> tuple[float, float, float]:
-    n = max(math.sqrt(x * x + y * y + z * z), eps)
-    return x / n, y / n, z / n
-
-
 @dataclass
 class FootLocker:
     """Frame-causal foot locking and floor for one stream (or one clip): ``process(positions, contacts)``.
@@ -250,9 +245,9 @@ class FootLocker:
         hips = p[:, list(HIPS)].tolist()  # (T, 2, 3)
         cl = c.tolist()
         bl = bones[:, [TOES[0], TOES[1], KNEES[0], KNEES[1], ANKLES[0], ANKLES[1]]].tolist()
-        goals = np.empty((n, 2, 2, 3))
-        locked = np.zeros((n, 2))  # each foot's lock weight (0: free)
-        drops = np.empty(n)
+        rows: list[tuple] = []  # per frame and side: the ankle's goal, the toe's goal -> (T, 2, 2, 3)
+        weights: list[float] = []  # each foot's lock weight (0: free) -> (T, 2)
+        drop_list: list[float] = []  # -> (T,)
         for t in range(n):
             f, ct, b = feet[t], cl[t], bl[t]
             need = 0.0
@@ -278,32 +273,41 @@ class FootLocker:
                         pinned = (free[0], free[1] - drop, free[2])
                     self._update_lock(2 * side + k, on, free, pinned, speed)
                 la, lt = self.locks[2 * side], self.locks[2 * side + 1]
+                a0, a1, a2 = a
                 if la.target is None:
-                    ag = (a[0], a[1], a[2])
+                    ag0, ag1, ag2 = a0, a1, a2
                 else:
-                    ws = self._weights(la)
-                    ag = tuple((1 - ws[i]) * a[i] + ws[i] * la.target[i] for i in range(3))
-                tf = tuple(ag[i] + (tt[i] - a[i]) for i in range(3))  # the toe moves rigidly with the ankle
+                    w0, w1, w2 = self._weights(la)
+                    g = la.target
+                    ag0, ag1, ag2 = (1 - w0) * a0 + w0 * g[0], (1 - w1) * a1 + w1 * g[1], (1 - w2) * a2 + w2 * g[2]
+                # the toe moves rigidly with the ankle
+                tf0, tf1, tf2 = ag0 + (tt[0] - a0), ag1 + (tt[1] - a1), ag2 + (tt[2] - a2)
                 if lt.target is None:
-                    tg = tf
+                    tg0, tg1, tg2 = tf0, tf1, tf2
                 else:
-                    ws = self._weights(lt)
-                    tg = tuple((1 - ws[i]) * tf[i] + ws[i] * lt.target[i] for i in range(3))
+                    w0, w1, w2 = self._weights(lt)
+                    g = lt.target
+                    tg0, tg1, tg2 = ((1 - w0) * tf0 + w0 * g[0], (1 - w1) * tf1 + w1 * g[1],
+                                     (1 - w2) * tf2 + w2 * g[2])
                 # keep the foot's length exact: the less locked end gives way
                 wa, wt = max(la.weight, 0.0), max(lt.weight, 0.0)  # how far each joint is still held down
                 if wt > wa:
-                    u = _unit3(ag[0] - tg[0], ag[1] - tg[1], ag[2] - tg[2])
-                    ag = tuple(tg[i] + l_foot * u[i] for i in range(3))
+                    dx, dy, dz = ag0 - tg0, ag1 - tg1, ag2 - tg2
+                    nrm = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+                    ag0, ag1, ag2 = tg0 + l_foot * (dx / nrm), tg1 + l_foot * (dy / nrm), tg2 + l_foot * (dz / nrm)
                 else:
-                    u = _unit3(tg[0] - ag[0], tg[1] - ag[1], tg[2] - ag[2])
-                    tg = tuple(ag[i] + l_foot * u[i] for i in range(3))
-                goals[t, side, 0], goals[t, side, 1] = ag, tg
+                    dx, dy, dz = tg0 - ag0, tg1 - ag1, tg2 - ag2
+                    nrm = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+                    tg0, tg1, tg2 = ag0 + l_foot * (dx / nrm), ag1 + l_foot * (dy / nrm), ag2 + l_foot * (dz / nrm)
+                ag, tg = (ag0, ag1, ag2), (tg0, tg1, tg2)
+                rows.append(ag)
+                rows.append(tg)
                 self.last_goals[2 * side], self.last_goals[2 * side + 1] = ag, tg
-                locked[t, side] = max(wa, wt)
-                on_foot = locked[t, side] > 0
-                if on_foot:  # how far the body must come down for this leg to reach its locked ankle
+                held_w = max(wa, wt)
+                weights.append(held_w)
+                if held_w > 0:  # how far the body must come down for this leg to reach its locked ankle
                     hip = hips[t][side]
-                    vx, vy, vz = ag[0] - hip[0], ag[1] - hip[1], ag[2] - hip[2]
+                    vx, vy, vz = ag0 - hip[0], ag1 - hip[1], ag2 - hip[2]
                     reach = (b[2 + side] + b[4 + side]) * cfg.max_reach
                     h2 = vx * vx + vz * vz
                     if h2 < reach * reach:
@@ -311,8 +315,10 @@ class FootLocker:
             # lower the body (never raise it faster than max_rise) until both legs reach their locked ankles
             rise = cfg.max_rise if cfg.rise_gain <= 0 else min(cfg.max_rise, cfg.rise_gain * (self.drop - need))
             self.drop = max(need, self.drop - rise, 0.0)
-            drops[t] = self.drop
-        return goals, locked, drops
+            drop_list.append(self.drop)
+        goals = np.array(rows, np.float64).reshape(n, 2, 2, 3)
+        locked = np.array(weights, np.float64).reshape(n, 2)
+        return goals, locked, np.array(drop_list, np.float64)
 
     def _speed(self, x: np.ndarray, last: np.ndarray | None) -> np.ndarray:
         """(T, 2, 3) toe positions and the block's previous frame (2, 3) -> (T, 2) horizontal speeds (m/s)."""

@@ -51,6 +51,7 @@ class BenchConfig:
     live_lookahead: int = 2
     serve_hop: int = 2  # the live row through a worker in its own process (morphostyle serve), one source frame a
     serve_lookahead: int = 0  # window: the lowest-latency setting 10 streams keep up with here (docs/runtime.md)
+    serve_workers: int = 1  # the live row's workers: 1 = one serve process; N > 1 = a broker in front of N of them
 
 
 @dataclass
@@ -498,16 +499,22 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
 
 def serve_live(st, report: BenchReport, cfg: BenchConfig) -> None:
     """The live row as deployed: ``morphostyle serve --threads 1`` in its own process (it does not share this
-    process's interpreter lock with the clients), ``cfg.streams`` streams at ``serve_hop`` / ``serve_lookahead``,
-    one source frame a window; no naive column."""
-    from morphostyle.runtime.cluster_bench import free_port, start_process, stop_processes
+    process's interpreter lock with the clients), or with ``cfg.serve_workers`` > 1 a ``morphostyle broker`` in
+    front of that many (one per core); ``cfg.streams`` streams at ``serve_hop`` / ``serve_lookahead``, one source
+    frame a window; no naive column."""
+    from morphostyle.runtime.cluster_bench import cluster, free_port, start_process, stop_processes
 
-    args = ["serve", "--bind", f"tcp://127.0.0.1:{free_port()}", "--no-pub", "--threads", "1"]
-    if cfg.weights:
-        args += ["--weights", cfg.weights]
-    if cfg.device != "auto":
-        args += ["--device", cfg.device]
-    proc, line = start_process(args)
+    extra = (["--weights", cfg.weights] if cfg.weights else []) + (["--device", cfg.device]
+                                                                   if cfg.device != "auto" else [])
+    if cfg.serve_workers > 1:
+        with cluster(cfg.serve_workers, untrained=False,  # (its workers run on the CPU, one thread each)
+                     serve_args=("--weights", cfg.weights) if cfg.weights else ()) as cl:
+            sockets(st, report, cfg, "stream", cfg.serve_hop, cfg.serve_lookahead,
+                    f"live, a broker in front of {cfg.serve_workers} workers", window=1, naive=False,
+                    endpoint=cl.broker["endpoint"])
+        return
+    proc, line = start_process(["serve", "--bind", f"tcp://127.0.0.1:{free_port()}", "--no-pub", "--threads", "1",
+                                *extra])
     try:
         sockets(st, report, cfg, "stream", cfg.serve_hop, cfg.serve_lookahead, "live, worker in its own process",
                 window=1, naive=False, endpoint=line["endpoint"])

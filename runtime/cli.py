@@ -179,8 +179,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         soak = run_soak(streams=args.streams, seconds=args.seconds, device=args.device)
         print(json.dumps(soak))
         return 0 if soak["ok"] else 1
+    if not 1 <= args.live_workers <= 64:
+        raise ConfigError(f"--live-workers {args.live_workers} is out of range", "give 1 to 64 worker processes")
     report = run_bench(BenchConfig(seconds=args.seconds, streams=args.streams, quick=args.quick,
-                                   device=args.device, weights=args.weights))
+                                   device=args.device, weights=args.weights, serve_workers=args.live_workers))
     print(report.table())
     if args.json:
         with open(args.json, "w") as f:
@@ -322,6 +324,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "broker overhead, failover (runtime/cluster_bench.py)")
     p.add_argument("--untrained", action="store_true", help="with --workers: the untrained model (same compute)")
     p.add_argument("--weights", default=None, help="a checkpoint folder instead of the shipped weights")
+    p.add_argument("--live-workers", dest="live_workers", type=int, default=1,
+                   help="the live row's serve processes: 1 (default) or a broker in front of N (one per core)")
     p.add_argument("--soak", action="store_true",
                    help="a soak run instead: --streams streams for --seconds; lost/reordered frames, RSS")
     p.set_defaults(func=cmd_bench)

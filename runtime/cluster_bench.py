@@ -79,8 +79,9 @@ class Cluster:
 
 
 @contextmanager
-def cluster(workers: int = 2, *, untrained: bool = True, timeout: float = 60.0):
-    """``workers`` single-threaded ``morphostyle serve`` processes and a broker in front of them."""
+def cluster(workers: int = 2, *, untrained: bool = True, timeout: float = 60.0, serve_args: tuple[str, ...] = ()):
+    """``workers`` single-threaded ``morphostyle serve`` processes (with ``serve_args``) and a broker in front
+    of them."""
     procs: list = []
 
     def start(args: list[str]) -> dict:
@@ -93,7 +94,7 @@ def cluster(workers: int = 2, *, untrained: bool = True, timeout: float = 60.0):
     try:
         model = ["--untrained"] if untrained else []
         infos = [start(["serve", *model, "--threads", "1", "--device", "cpu", "--bind",
-                        f"tcp://127.0.0.1:{free_port()}", "--pub", f"tcp://127.0.0.1:{free_port()}"])
+                        f"tcp://127.0.0.1:{free_port()}", "--pub", f"tcp://127.0.0.1:{free_port()}", *serve_args])
                  for _ in range(workers)]
         broker = start(["broker", "--bind", f"tcp://127.0.0.1:{free_port()}", "--pub",
                         f"tcp://127.0.0.1:{free_port()}", "--connect-timeout", str(timeout),

@@ -16,6 +16,7 @@ run-to-run spread. Prints a Markdown table; ``--json`` writes the rows.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shlex
 from pathlib import Path
@@ -33,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--process", action="store_true", help="run each worker as its own morphostyle serve process")
     ap.add_argument("--playout-delays-ms", type=float, nargs="*", default=[],
                     help="also the all-in latency with these initial delays of the paced client (same arrivals)")
+    ap.add_argument("--workers", type=int, default=1, help="with --process: a broker in front of this many serve "
+                                                               "processes (default 1: the serve process alone)")
     ap.add_argument("--serve-args", default="", help="extra arguments of morphostyle serve with --process, "
                                                      "e.g. '--batch-budget-ms 40'")
     args = ap.parse_args(argv)
@@ -56,7 +59,15 @@ def main(argv: list[str] | None = None) -> int:
     for hop, look, win in combos:
         report = BenchReport()
         procs, endpoint = [], None
-        if args.process:
+        stack = contextlib.ExitStack()
+        if args.process and args.workers > 1:
+            from morphostyle.runtime.cluster_bench import cluster
+
+            cl = stack.enter_context(cluster(args.workers, untrained=False, serve_args=tuple(
+                ["--stream-window", str(win)] + (["--weights", args.weights] if args.weights else [])
+                + shlex.split(args.serve_args))))
+            endpoint = cl.broker["endpoint"]  # (its processes stop when the stack closes)
+        elif args.process:
             serve = ["serve", "--bind", f"tcp://127.0.0.1:{free_port()}", "--no-pub", "--threads", "1",
                      "--stream-window", str(win)] + (["--weights", args.weights] if args.weights else [])
             serve += shlex.split(args.serve_args)
@@ -68,9 +79,11 @@ def main(argv: list[str] | None = None) -> int:
                           playout_delays=tuple(d / 1000.0 for d in args.playout_delays_ms))
         finally:
             stop_processes(procs)
+            stack.close()
         row = {"hop": hop, "lookahead": look, "window": win, "streams": args.streams, "seconds": args.seconds,
                "serve_args": args.serve_args if args.process else None,
-               "worker": "own process" if args.process else "thread of this process",
+               "worker": (f"broker + {args.workers} serve processes" if args.process and args.workers > 1 else
+                          "own process" if args.process else "thread of this process"),
                **{k: round(got[k], 1) for k in ("socket_p50_ms", "socket_p99_ms", "allin_p50_ms", "allin_p99_ms")},
                "algorithmic_ms": (hop + look) * 50, "intact": got["intact"],
                "playout_delays": {f"{d:g} ms": f"p50 {p50:.0f} ms, p99 {p99:.0f} ms"
