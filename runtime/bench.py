@@ -345,6 +345,7 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
     socket and all-in p50 / p99, whether every frame arrived in order, the all-in p50 / p99 per extra delay, and
     the socket latency's ``PARTS`` (p50, p99 each)."""
     from morphostyle.protocol.client import Client
+    from morphostyle.protocol.playout import PlayoutConfig
     from morphostyle.runtime.config import WorkerConfig
     from morphostyle.runtime.log import JsonLog
     from morphostyle.runtime.synth import synthetic_walk
@@ -442,8 +443,9 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
         if name == "ours":
             extra_allin = {d: all_in(d) for d in playout_delays}
             if mode == "stream":  # the same arrivals played by a client that predicts one frame period ahead
+                # (its initial delay one frame period shorter: the same initial slack as the interpolating client's)
                 jit_ex: list[float] = []
-                ex_allin = all_in(None, extrapolate_s=1.0 / 20, jit=jit_ex)
+                ex_allin = all_in(PlayoutConfig().delay_s - 1.0 / 20, extrapolate_s=1.0 / 20, jit=jit_ex)
                 extrapolated = (ex_allin, float(np.nanmean(jit_plain)), float(np.nanmean(jit_ex)))
         c.close()
         if w is not None:

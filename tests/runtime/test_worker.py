@@ -480,3 +480,22 @@ def test_played_at_replays_arrivals_through_the_paced_client():
         assert all(play[int(f)] >= at - 1e-9 for f in msg.frame_index)  # never before it arrived
     steady = np.diff(t[8:])  # 20 fps frames played 1/20 s apart (to the 60 Hz sampling grid)
     assert np.all(np.abs(steady - 0.05) < 1 / 60 + 1e-9)
+
+
+def test_the_live_row_runs_through_a_broker_and_replays_a_predicting_client(st):
+    """``sockets`` in stream mode against a broker in front of two real serve processes (untrained model): every
+    frame arrives in order, and the same arrivals replayed through a client predicting one frame period ahead
+    play no later at the median than through the interpolating one (its initial delay is 50 ms shorter)."""
+    from morphostyle.runtime.bench import BenchConfig, BenchReport, sockets
+    from morphostyle.runtime.cluster_bench import cluster
+
+    report = BenchReport()
+    with cluster(2, untrained=True) as cl:
+        got = sockets(st, report, BenchConfig(quick=True), "stream", 2, 0, "live", window=1, naive=False,
+                      endpoint=cl.broker["endpoint"])
+    assert got["intact"]
+    e50, e99 = got["allin_extrapolating_ms"]
+    assert 0 < e50 <= got["allin_p50_ms"] and e99 > 0
+    j0, j1 = got["shown_jitter_mm"]
+    assert j0 > 0 and j1 > 0
+    assert any("predicting 50 ms" in r["what"] for r in report.rows)
