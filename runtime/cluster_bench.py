@@ -37,6 +37,8 @@ class ClusterBenchConfig:
     round_trips: int = 2000  # of the broker-overhead measurement
     failover_streams: int = 10
     untrained: bool = False  # the untrained model (same compute; for tests)
+    live_hop: int = 2  # the live capacity runs: stream mode at this hop and lookahead (the deployed live setting)
+    live_lookahead: int = 0
     quick: bool = False  # a short run (tests)
 
 
@@ -108,10 +110,11 @@ def cluster(workers: int = 2, *, untrained: bool = True, timeout: float = 60.0, 
 
 
 def push_streams(endpoint: str, streams: int, seconds: float, *, window: int = 30, lead: int = 400,
-                 fps: float = 30.0, tag: str = "cap", kill=None) -> dict:
-    """``streams`` chunk-mode streams of ``seconds`` of a ``fps`` walk sent through ``endpoint`` as fast
-    as it answers (at most ``lead`` source frames unanswered per stream). ``kill``: (source frame,
-    callable) called once when every stream has sent that many frames (the failover run).
+                 fps: float = 30.0, tag: str = "cap", kill=None, stream: tuple[int, int] | None = None) -> dict:
+    """``streams`` chunk-mode streams (``stream`` = (hop, lookahead): stream-mode ones) of ``seconds`` of a
+    ``fps`` walk sent through ``endpoint`` as fast as it answers (at most ``lead`` source frames unanswered per
+    stream). ``kill``: (source frame, callable) called once when every stream has sent that many frames (the
+    failover run).
 
     Returns wall seconds, each stream's output frame indices and arrival times, and the kill time."""
     from morphostyle.protocol.client import Client
@@ -138,8 +141,9 @@ def push_streams(endpoint: str, streams: int, seconds: float, *, window: int = 3
             raise RuntimeError(f"stream {msg.stream}: {msg.code}: {msg.message}")
 
     with Client(endpoint, timeout=60) as c:
+        mode = {} if stream is None else {"mode": "stream", "hop": stream[0], "lookahead": stream[1]}
         for sid in sids:
-            c.open_stream(sid, fps=fps, style="proud", target="tall")
+            c.open_stream(sid, fps=fps, style="proud", target="tall", **mode)
         t0 = time.monotonic()
         while any(v < frames for v in sent.values()):
             progressed = False
@@ -173,8 +177,13 @@ def intact(run: dict) -> bool:
         all(np.array_equal(ix, np.arange(len(ix))) for ix in run["index"].values())
 
 
-def capacity(endpoint: str, cfg: ClusterBenchConfig) -> dict:
-    run = push_streams(endpoint, cfg.streams, cfg.seconds, window=cfg.window, lead=cfg.lead)
+def capacity(endpoint: str, cfg: ClusterBenchConfig, stream: tuple[int, int] | None = None) -> dict:
+    window, lead = cfg.window, cfg.lead
+    if stream is not None:  # a model window every hop: keep the connection's windows in flight within its budget
+        # (64 by default): a job's worth of source frames a message, about 40 windows in flight over all streams
+        window = max(1, int(round(stream[0] * 1.5)))
+        lead = max(window, int(40 * stream[0] * 1.5 / cfg.streams))
+    run = push_streams(endpoint, cfg.streams, cfg.seconds, window=window, lead=lead, stream=stream)
     return {"streams_real_time": cfg.streams * cfg.seconds / run["wall_s"], "wall_s": run["wall_s"],
             "intact": intact(run)}
 
@@ -265,6 +274,9 @@ def run_cluster_bench(cfg: ClusterBenchConfig = ClusterBenchConfig()) -> dict:
     with cluster(cfg.workers, untrained=cfg.untrained) as cl:
         one = capacity(cl.workers[0]["endpoint"], run_cfg)  # the first worker alone, the others idle
         many = capacity(cl.broker["endpoint"], run_cfg)
+        live = (cfg.live_hop, cfg.live_lookahead)
+        live_one = capacity(cl.workers[0]["endpoint"], run_cfg, stream=live)
+        live_many = capacity(cl.broker["endpoint"], run_cfg, stream=live)
         overhead = broker_overhead(cl.workers[0]["endpoint"], cl.broker["endpoint"],
                                    200 if cfg.quick else cfg.round_trips)
     with cluster(cfg.workers, untrained=cfg.untrained) as cl:
@@ -274,8 +286,10 @@ def run_cluster_bench(cfg: ClusterBenchConfig = ClusterBenchConfig()) -> dict:
             "machine": f"{platform.machine()}, {platform.python_version()}",
             "model": "untrained small" if cfg.untrained else "shipped",
             "one_worker": one, "broker": many, "scale_out": round(ratio, 3),
+            "live": {"hop": cfg.live_hop, "lookahead": cfg.live_lookahead, "one_worker": live_one,
+                     "broker": live_many},
             "broker_overhead": overhead, "failover": fo,
-            "ok": one["intact"] and many["intact"] and fo["intact"]}
+            "ok": one["intact"] and many["intact"] and fo["intact"] and live_one["intact"] and live_many["intact"]}
 
 
 def table(r: dict) -> str:
@@ -283,6 +297,11 @@ def table(r: dict) -> str:
     rows = [("30 fps chunk-mode streams in real time, 1 worker", f"{r['one_worker']['streams_real_time']:.1f}"),
             (f"... broker + {r['workers']} workers", f"{r['broker']['streams_real_time']:.1f}"),
             ("scale-out (ratio)", f"{r['scale_out']:.2f}x")]
+    if "live" in r:
+        lv = r["live"]
+        rows += [(f"30 fps live streams (stream mode, hop {lv['hop']}, lookahead {lv['lookahead']}) in real time, "
+                  "1 worker", f"{lv['one_worker']['streams_real_time']:.1f}"),
+                 (f"... broker + {r['workers']} workers", f"{lv['broker']['streams_real_time']:.1f}")]
     for label, row in r["broker_overhead"]["cases"].items():
         rows.append((f"round trip {label}: direct / broker p50, p99 (ms)",
                      f"{row['direct_p50_ms']:.2f} / {row['broker_p50_ms']:.2f}, "
