@@ -33,6 +33,7 @@ declare -A BB_CHANGE=(
     [bb-fsq8]="--set backbone.fsq.levels=[8,8,8,8,5,5,5,5]"              # 8 FSQ dims
     [bb-fsq8-long]="--set backbone.fsq.levels=[8,8,8,8,5,5,5,5]"         # the same, run with STEPS=4800
     [bb-xlong]=""                                                        # the shipped backbone's recipe, run with STEPS=9600 (twice its steps)
+    [bb-warm2]="--init runs/bb-warm/backbone/backbone.safetensors --lr 2e-4 --warmup 300"  # bb-warm restarted again (a new cosine at lr 2e-4); STEPS=7200
     [bb-warm]="--init model/weights/backbone.safetensors --lr 3e-4 --warmup 300"  # a warm restart of the shipped backbone (bb-xlong): its weights, a new cosine at half the rate; STEPS=9600
 )
 BB_RECIPE="--lr 6e-4 --val-every 400 --save-every 200"
