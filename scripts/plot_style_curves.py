@@ -64,10 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     for i, (name, c) in enumerate(data.items()):
         steps = [r["step"] for r in c["rows"]]
         color = palette(i % 20)  # one colour per run (one legend entry); solid alpha 0.5, dashed alpha 1
+        labelled = False
         for a, ls in (("0.5", "-"), ("1", "--")):
-            if any(f"sra@{a}" in r for r in c["rows"]):
+            if any(f"sra@{a}" in r for r in c["rows"]):  # the run's first curve carries its legend entry
                 axes[0].plot(steps, [r.get(f"sra@{a}") for r in c["rows"]], ls, marker="o", color=color,
-                             label=name if a == "0.5" else None)
+                             label=None if labelled else name)
+                labelled = True
                 axes[1].plot(steps, [r.get(f"content@{a}") for r in c["rows"]], ls, marker="o", color=color)
         if c["acc_a"]:
             axes[2].plot(*zip(*c["acc_a"], strict=True), marker=".", color=color)
