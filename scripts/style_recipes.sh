@@ -20,6 +20,7 @@ declare -A CHANGE=(
     [film-tune-p4-root]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set loss.w_root=1.0"  # L_root alone (which of foot-root's two terms costs the style)
     [film-tune-p4-root-c2]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set loss.w_root=1.0 --set loss.w_content=2.0"  # the shipped recipe, content guidance x2: more content kept at a given strength?
     [film-tune-p4-root-d1]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set loss.w_root=1.0 --set style_optim.lr_mult_decoder=1.0"  # the shipped recipe, the tuned decoder at the full rate (0.2x): may it draw more style?
+    [film-tune-p4-root-code2]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set loss.w_root=1.0 --set loss.w_rec_code=2.0"  # the shipped recipe, the latent target E(x*) weighted up (0.5 -> 2)
     [film-tune-p4-foot-root]="--set mpsm.decoder_film=true --set mpsm.decoder_tune=true --set loss.w_plain=4.0 --set loss.w_foot=1.0 --set loss.w_root=1.0"  # + L_foot with L_root: the root velocity held to the target's, so the feet cannot be stilled by slowing the body
 )
 
