@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     from morphostyle.paths import cache_dir
     from morphostyle.protocol import messages as m
     from morphostyle.protocol.playout import Playout, PlayoutConfig
+    from morphostyle.runtime.bench import shown_jitter
 
     try:
         cache = ClipCache(args.cache or cache_dir("clips"))
@@ -73,16 +74,14 @@ def main(argv: list[str] | None = None) -> int:
                     a += 1
                 pose = pl.sample(t)
                 if pose is not None:
-                    shown.append(pose.positions - pose.positions[:1])
+                    shown.append(pose.positions)
                     while nxt <= min(pose.frame, pose.newest) + 1e-9 and nxt < n:
                         if nxt in arrived:
                             waits.append(t - arrived[nxt])
                         nxt += 1
                 t += 1 / 60
-            s = np.asarray(shown)
-            jit.append(float(np.linalg.norm(np.diff(s, 2, axis=0), axis=-1).mean() * 1e3))
-            up = np.repeat(j[:n] - j[:n, :1], 3, axis=0)[: len(s)]  # the clip at 60 Hz, held (no interpolation)
-            floor.append(float(np.linalg.norm(np.diff(up, 2, axis=0), axis=-1).mean() * 1e3))
+            jit.append(shown_jitter(shown))
+            floor.append(shown_jitter(list(np.repeat(j[:n], 3, axis=0)[: len(shown)])))  # the clip at 60 Hz, held
             corr = max(corr, pl.correction)
             dry += pl.underruns
         w = np.asarray(waits) * 1e3
