@@ -26,7 +26,6 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from morphostyle.errors import ConfigError
 from morphostyle.model.checkpoint import load_checkpoint
 from morphostyle.model.config import ModelConfig, get_config
 from morphostyle.model.nets.backbone import Backbone
@@ -153,8 +152,6 @@ def train_backbone(s: TrainSettings, resume: bool = False, model_config: ModelCo
     start = int(state["step"]) if state else 0
     init = None
     if s.init:  # a warm restart: the weights (and normalisation) of a finished run, a fresh optimiser and schedule
-        if s.stage != "backbone":
-            raise ConfigError("--init applies to the backbone stage only")
         ck = load_checkpoint(s.init, Backbone(cfg.backbone), "backbone", cfg)  # checked before anything is changed
         init = {"path": str(s.init), "sha256": hashlib.sha256(Path(s.init).read_bytes()).hexdigest()[:12]}
         if state is None:  # a resumed warm restart continues from its own state

@@ -42,6 +42,11 @@ def _run(args) -> int:
         return 0
     cfg = override_config(get_config(args.config), args.set or [])  # clear errors for bad names/keys
     s = _settings(args)
+    if s.init and args.stage != "backbone":
+        from morphostyle.errors import ConfigError
+
+        raise ConfigError(f"--init applies to the backbone stage only, not to {args.stage!r}",
+                          hint="drop --init; the style stage takes its backbone from --weights")
     if args.stage == "backbone":
         from morphostyle.model.train.backbone import train_backbone as fn
     elif args.stage == "aux":

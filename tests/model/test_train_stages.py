@@ -99,6 +99,14 @@ def test_backbone_warm_restart_starts_from_the_given_weights(tiny_data, backbone
     assert not (tiny_data / "bad" / "backbone.safetensors").exists()
 
 
+def test_init_is_refused_for_the_other_stages(capsys):
+    from morphostyle.cli import main
+
+    assert main(["train", "style", "--init", "model/weights/backbone.safetensors", "--steps", "1"]) != 0
+    err = capsys.readouterr().err
+    assert "--init applies to the backbone stage only" in err and "Traceback" not in err
+
+
 def test_aux_models_train_and_report(aux_run):
     run_dir, metrics = aux_run
     for kind in ("alignment", "style_classifier_a", "style_classifier_b", "content_classifier"):
