@@ -99,6 +99,13 @@ def qconj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
+def qscale(q: np.ndarray, w: float) -> np.ndarray:
+    """(J, 4) -> (J, 4): the share ``w`` of each rotation (slerp from the identity)."""
+    ident = np.zeros_like(q)
+    ident[..., 0] = 1.0
+    return slerp(ident, q, w)
+
+
 def slerp(q0: np.ndarray, q1: np.ndarray, w: float) -> np.ndarray:
     """(J, 4) x (J, 4) -> (J, 4): spherical interpolation per row at weight ``w`` in [0, 1] (shortest arc);
     a weight above 1 continues along the same great circle (extrapolation)."""
@@ -250,7 +257,7 @@ class Playout:
             s, p0, r0, q0, h0 = self._corr
             left = self._left(now, s)
             d_pos, d_root, d_head = d_pos + left * p0, d_root + left * r0, d_head + left * h0
-            d_rot = qmul(slerp(np.tile([1.0, 0, 0, 0], (len(q0), 1)), q0, left), d_rot)
+            d_rot = qmul(qscale(q0, left), d_rot)
         self.correction = max(self.correction, float(np.abs(d_pos).max(initial=0.0)))
         self._corr = (now, d_pos, d_root, d_rot, float(d_head))
         self._pred = None
@@ -267,8 +274,7 @@ class Playout:
         if left <= 0.0:
             self._corr = None
             return pose
-        ident = np.tile([1.0, 0.0, 0.0, 0.0], (len(d_rot), 1))
-        rot = qmul(slerp(ident, d_rot, left), pose.rotations)
+        rot = qmul(qscale(d_rot, left), pose.rotations)
         return Pose(t=pose.t, frame=pose.frame, positions=pose.positions + left * d_pos, rotations=rot,
                     root=pose.root + left * d_root, heading=pose.heading + left * d_head,
                     rest_offsets=pose.rest_offsets, held=pose.held, predicted=pose.predicted, newest=pose.newest)

@@ -445,7 +445,8 @@ def sockets(st, report: BenchReport, cfg: BenchConfig, mode: str, hop: int | Non
             if mode == "stream":  # the same arrivals played by a client that predicts one frame period ahead
                 # (its initial delay one frame period shorter: the same initial slack as the interpolating client's)
                 jit_ex: list[float] = []
-                ex_allin = all_in(PlayoutConfig().delay_s - 1.0 / 20, extrapolate_s=1.0 / 20, jit=jit_ex)
+                period = 1.0 / PlayoutConfig().fps
+                ex_allin = all_in(PlayoutConfig().delay_s - period, extrapolate_s=period, jit=jit_ex)
                 extrapolated = (ex_allin, float(np.nanmean(jit_plain)), float(np.nanmean(jit_ex)))
         c.close()
         if w is not None:
@@ -506,17 +507,16 @@ def serve_live(st, report: BenchReport, cfg: BenchConfig) -> None:
     frame a window; no naive column."""
     from morphostyle.runtime.cluster_bench import cluster, free_port, start_process, stop_processes
 
-    extra = (["--weights", cfg.weights] if cfg.weights else []) + (["--device", cfg.device]
-                                                                   if cfg.device != "auto" else [])
-    if cfg.serve_workers > 1:
-        with cluster(cfg.serve_workers, untrained=False,  # (its workers run on the CPU, one thread each)
-                     serve_args=("--weights", cfg.weights) if cfg.weights else ()) as cl:
+    weights = ["--weights", cfg.weights] if cfg.weights else []
+    if cfg.serve_workers > 1:  # (the cluster's workers run on the CPU, one thread each)
+        with cluster(cfg.serve_workers, untrained=False, serve_args=tuple(weights)) as cl:
             sockets(st, report, cfg, "stream", cfg.serve_hop, cfg.serve_lookahead,
                     f"live, a broker in front of {cfg.serve_workers} workers", window=1, naive=False,
                     endpoint=cl.broker["endpoint"])
         return
+    device = ["--device", cfg.device] if cfg.device != "auto" else []
     proc, line = start_process(["serve", "--bind", f"tcp://127.0.0.1:{free_port()}", "--no-pub", "--threads", "1",
-                                *extra])
+                                *weights, *device])
     try:
         sockets(st, report, cfg, "stream", cfg.serve_hop, cfg.serve_lookahead, "live, worker in its own process",
                 window=1, naive=False, endpoint=line["endpoint"])

@@ -354,10 +354,14 @@ def _view(args: argparse.Namespace) -> int:
     import os
 
     check_live_options(args)
-    if not (args.rate == 0 or 1 <= args.rate <= 1000) or not 0 <= args.delay <= 1.5 \
-            or not 0 <= args.extrapolate_ms <= 250:
-        raise ConfigError(f"--rate must be 0 or in [1, 1000], --delay in [0, 1.5] s and --extrapolate-ms in [0, 250] "
-                          f"(got {args.rate:g}, {args.delay:g}, {args.extrapolate_ms:g})")
+    if not (args.rate == 0 or 1 <= args.rate <= 1000) or not 0 <= args.delay <= 1.5:
+        raise ConfigError(f"--rate must be 0 or in [1, 1000] and --delay in [0, 1.5] s (got {args.rate:g}, "
+                          f"{args.delay:g})")
+    try:  # the jitter buffer checks its own settings
+        playout = None if args.rate == 0 else PlayoutConfig(rate=args.rate, delay_s=args.delay,
+                                                            extrapolate_s=args.extrapolate_ms / 1000.0)
+    except ValueError:
+        raise ConfigError(f"--extrapolate-ms {args.extrapolate_ms:g} is out of range", "give 0 to 250") from None
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
         raise ConfigError("'morphostyle view' needs a display (DISPLAY is not set)",
                           hint="run it on a desktop or under Xvfb; 'morphostyle demo' renders a clip headless")
@@ -370,8 +374,6 @@ def _view(args: argparse.Namespace) -> int:
               "read-only: pass --control to open a stream the keys can steer")
     else:
         print(f"view: streaming {controller.stream} to {args.control}, drawing it from {args.connect}")
-    playout = None if args.rate == 0 else PlayoutConfig(rate=args.rate, delay_s=args.delay,
-                                                        extrapolate_s=args.extrapolate_ms / 1000.0)
     res = run_window(controller, source, args.width, args.height, exit_after=args.exit_after, playout=playout)
     lat = f", latency p50 {res.latency['p50_ms']:.0f} ms" if res.latency else ""
     pace = (f"; jitter buffer delay median {res.pacing['delay_s'] * 1000:.0f} ms, largest "
